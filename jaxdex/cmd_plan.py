@@ -1,10 +1,16 @@
 """``jaxdex plan SCENE.toml``: plan a local motion and write a self-contained run directory.
 
 Writes into DIR (default ``runs/<scene-name>-<seed>``): ``plan.json`` (DESIGN.md s. 5),
-``summary.json``, ``config.json`` (resolved settings), ``scene.toml`` (copy of the
+``trajectory.csv`` (the plan timed by MSRS, jaxdex.timing), ``summary.json`` (with the
+MSRS ``duration``), ``config.json`` (resolved settings), ``scene.toml`` (copy of the
 input), ``run.mcap`` (Foxglove; annealing statistics logged as they arrive),
 ``traces.csv`` (per-step statistics), ``energy.png``, ``acceptance.png``,
-``temperature.png`` and ``plan.png``. Progress goes to stderr; at the end one line
+``temperature.png`` and ``plan.png``. DIR is self-contained: ``jaxdex check DIR`` works
+on it. ``--polish`` refines the best plan with optax (jaxdex.polish; plan.json holds the
+polished plan only when it is still feasible, ``plan_unpolished.json`` the annealed one);
+``--check`` runs the physics check (jaxdex.mjcheck) on the written directory and records
+the verdict in summary.json (``check``): the exit status stays 0 when planning succeeded,
+a failed check is reported on stderr. Progress goes to stderr; at the end one line
 says where the results are. A non-empty DIR is refused (exit 2, nothing touched)
 unless ``--force``, which first removes (then rewrites) only the files named above.
 JSON and PNG files are written atomically. On Ctrl-C (or SIGTERM) the MCAP file is
@@ -32,8 +38,10 @@ from jaxdex.planjson import atomic_write_text, plan_to_dict, to_jsonable, write_
 
 MODES = ("chains", "single", "tempering", "random", "greedy")
 SCHEDULES = ("default", "geometric", "linear", "logarithmic", "adaptive", "reheating")
-OUTPUTS = ("plan.json", "summary.json", "config.json", "scene.toml", "run.mcap", "traces.csv",
-           "energy.png", "acceptance.png", "temperature.png", "plan.png")
+OUTPUTS = ("plan.json", "trajectory.csv", "summary.json", "config.json", "scene.toml",
+           "run.mcap", "traces.csv", "energy.png", "acceptance.png", "temperature.png",
+           "plan.png", "plan_unpolished.json")
+CHECK_BACKENDS = ("auto", "mjx", "mujoco")
 TEMPERING_REPLICAS = 8
 
 
@@ -66,6 +74,17 @@ def register(subparsers: Any) -> None:
                    help="write into a non-empty DIR (replaces this command's files only)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--check", action="store_true",
+                   help="physics check of the best plan (jaxdex check), verdict in summary.json")
+    p.add_argument("--check-backend", choices=CHECK_BACKENDS, default="auto",
+                   help="simulator of --check (auto: mjx on an accelerator, else C mujoco)")
+    p.add_argument("--check-randomise", type=nonneg_int, default=8, metavar="N",
+                   help="randomised worlds of --check besides the nominal one (default 8)")
+    p.add_argument("--polish", action="store_true",
+                   help="refine the best plan with optax (speeds, initial contacts); "
+                        "before/after in summary.json")
+    p.add_argument("--polish-steps", type=positive_int, default=None, metavar="N",
+                   help="optax steps of --polish (default: jaxdex.polish's)")
     p.set_defaults(func=run)
 
 
@@ -198,6 +217,8 @@ def run(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt  # SIGTERM (kill, timeout, batch systems) ends like Ctrl-C
 
     old_term = signal.signal(signal.SIGTERM, on_term)
+    outputs = {name: str(out / name) for name in ("config.json", "scene.toml", "run.mcap")}
+    done = False  # the full summary.json has been written (only --check is left)
     try:
         try:
             extra = {} if args.top is None else {"top": args.top}
@@ -207,70 +228,151 @@ def run(args: argparse.Namespace) -> int:
         finally:
             bar.close()
         d = plan_to_dict(plan)
+        polish_info = None
+        if args.polish:
+            plan, d, polish_info = polish_step(plan, d, out, args.polish_steps)
+            if (out / "plan_unpolished.json").is_file():
+                outputs["plan_unpolished.json"] = str(out / "plan_unpolished.json")
         write_plan(out / "plan.json", d)
+        outputs["plan.json"] = str(out / "plan.json")
         log.log_plan(d)
+        log.close()
+        timing, timing_error = timing_step(out, d)
+        if timing_error is None:
+            outputs["trajectory.csv"] = str(out / "trajectory.csv")
+
+        stats = dict(plan.stats)
+        traces = stats.pop("traces", {}) or {}
+        atomic_write_text(out / "traces.csv", traces_csv(traces))
+        outputs["traces.csv"] = str(out / "traces.csv")
+        outputs["summary.json"] = str(out / "summary.json")
+        plot_error = None
+        if not args.no_plots:
+            try:
+                from jaxdex import plots
+
+                for name, path in plots.plot_traces(traces, out, title=scene.name).items():
+                    outputs[f"{name}.png"] = str(path)
+                outputs["plan.png"] = str(plots.plot_plan(d, out / "plan.png"))
+            except Exception as exc:  # a broken plot must not lose the plan
+                plot_error = f"{type(exc).__name__}: {exc}"
+                sys.stderr.write(f"jaxdex plan: warning: plots failed: {plot_error}\n")
+
+        from jaxdex.validate import validate
+
+        report = validate(d)
+        config["planner"] = _plain(getattr(plan, "config", {}))
+        write_json(out / "config.json", config)
+        summary.update({
+            "chains": int(stats.get("chains", chains)),
+            "steps": int(stats.get("steps", steps)),
+            "energy_evaluations": int(stats.get("energy_evaluations", 0)),
+            "compile_s": float(stats.get("compile_s", math.nan)),
+            "run_s": float(stats.get("run_s", math.nan)),
+            "best_energy": float(plan.energy),
+            "feasible": bool(plan.feasible),
+            "device": str(stats.get("device", environment["device"])),
+            "duration": None if timing is None else timing["msrs_duration"],
+            "timing": timing,
+            "timing_error": timing_error,
+            "polish": polish_info,
+            "check": "pending" if args.check else None,
+            "wall_s": time.time() - t_start,
+            "stats_logged": n_stats,
+            "validation": {"pass": report["pass"], "ok_but_failed": report["ok_but_failed"],
+                           "failed": [k for k, c in report["checks"].items() if not c["pass"]],
+                           "failures": report["failures"][:10]},
+            "plot_error": plot_error,
+            "stats": {k: v for k, v in stats.items() if k not in (
+                "chains", "steps", "energy_evaluations", "compile_s", "run_s", "device")},
+            "outputs": outputs,
+        })
+        write_json(out / "summary.json", summary)
+        done = True
+        check_line = ""
+        if args.check:
+            summary["check"] = check_step(out, args, timing_error)
+            summary["wall_s"] = time.time() - t_start
+            write_json(out / "summary.json", summary)
+            v = summary["check"]
+            check_line = f" check={'pass' if v.get('pass') else 'FAIL'}"
+            if not v.get("pass"):
+                why = v.get("error") or ", ".join(
+                    sorted({r for w in v.get("worlds", []) for r in w.get("reasons", [])}))
+                sys.stderr.write(f"jaxdex plan: warning: the physics check failed "
+                                 f"({why or 'see summary.json'}); planning itself succeeded\n")
     except KeyboardInterrupt:
         log.close()
         summary.update(interrupted=True, wall_s=time.time() - t_start, stats_logged=n_stats,
-                       outputs={"run.mcap": str(out / "run.mcap"),
-                                "config.json": str(out / "config.json"),
-                                "scene.toml": str(out / "scene.toml")})
+                       outputs={k: v for k, v in outputs.items() if Path(v).is_file()})
+        if done and summary.get("check") == "pending":
+            summary["check"] = None
         write_json(out / "summary.json", summary)
         raise
     finally:
         log.close()
         signal.signal(signal.SIGTERM, old_term)
 
-    outputs = {name: str(out / name) for name in ("plan.json", "summary.json", "config.json",
-                                                  "scene.toml", "run.mcap", "traces.csv")}
-    stats = dict(plan.stats)
-    traces = stats.pop("traces", {}) or {}
-    atomic_write_text(out / "traces.csv", traces_csv(traces))
-    plot_error = None
-    if not args.no_plots:
-        try:
-            from jaxdex import plots
-
-            for name, path in plots.plot_traces(traces, out, title=scene.name).items():
-                outputs[f"{name}.png"] = str(path)
-            outputs["plan.png"] = str(plots.plot_plan(d, out / "plan.png"))
-        except Exception as exc:  # a broken plot must not lose the plan
-            plot_error = f"{type(exc).__name__}: {exc}"
-            sys.stderr.write(f"jaxdex plan: warning: plots failed: {plot_error}\n")
-
-    from jaxdex.validate import validate
-
-    report = validate(d)
-    config["planner"] = _plain(getattr(plan, "config", {}))
-    write_json(out / "config.json", config)
-    summary.update({
-        "chains": int(stats.get("chains", chains)),
-        "steps": int(stats.get("steps", steps)),
-        "energy_evaluations": int(stats.get("energy_evaluations", 0)),
-        "compile_s": float(stats.get("compile_s", math.nan)),
-        "run_s": float(stats.get("run_s", math.nan)),
-        "best_energy": float(plan.energy),
-        "feasible": bool(plan.feasible),
-        "device": str(stats.get("device", environment["device"])),
-        "wall_s": time.time() - t_start,
-        "stats_logged": n_stats,
-        "validation": {"pass": report["pass"], "ok_but_failed": report["ok_but_failed"],
-                       "failed": [k for k, c in report["checks"].items() if not c["pass"]],
-                       "failures": report["failures"][:10]},
-        "plot_error": plot_error,
-        "stats": {k: v for k, v in stats.items() if k not in (
-            "chains", "steps", "energy_evaluations", "compile_s", "run_s", "device")},
-        "outputs": outputs,
-    })
-    write_json(out / "summary.json", summary)
     energy = summary["best_energy"]
+    dur = summary["duration"]
     sys.stderr.flush()
     sys.stdout.write(
         f"jaxdex plan: {scene.name} seed {args.seed}: feasible={plan.feasible} "
-        f"energy={energy:.6g} validation={'pass' if report['pass'] else 'FAIL'} "
+        f"energy={energy:.6g} validation={'pass' if report['pass'] else 'FAIL'}"
+        f"{check_line} duration={'n/a' if dur is None else f'{dur:.3g} s'} "
         f"({summary['run_s']:.1f} s run, {summary['compile_s']:.1f} s compile)\n"
         f"results in {out}/ : {', '.join(sorted(Path(p).name for p in outputs.values()))}\n")
     return 0
+
+
+def timing_step(out: Path, d: dict) -> tuple[dict | None, str | None]:
+    """Time plan dict ``d`` by MSRS and write ``out/trajectory.csv``: (timing summary, error)."""
+    from jaxdex.timing import timing_summary, write_trajectory_csv
+
+    try:
+        tp = write_trajectory_csv(out / "trajectory.csv", d)
+    except (UserError, ValueError, FloatingPointError) as exc:
+        msg = " ".join(str(exc).split())[:300]
+        sys.stderr.write(f"jaxdex plan: warning: no trajectory.csv (timing failed: {msg})\n")
+        return None, msg
+    return timing_summary(tp), None
+
+
+def check_step(out: Path, args: argparse.Namespace, timing_error: str | None) -> dict:
+    """``--check``: physics verdict of the run directory (the per-world list left out)."""
+    if timing_error is not None:
+        return {"pass": False, "error": f"no trajectory.csv: {timing_error}"}
+    import jax
+
+    from jaxdex.mjcheck import check_config, check_run
+
+    backend = args.check_backend
+    if backend == "auto":  # measured: C MuJoCo is faster than MJX for <= 9 worlds on CPU
+        backend = "mujoco" if jax.devices()[0].platform == "cpu" else "mjx"
+    if backend == "mjx":
+        jax.config.update("jax_enable_x64", True)
+    cfg = check_config(backend=backend, randomise=args.check_randomise)
+    t0 = time.perf_counter()
+    v = check_run(out, cfg)
+    v["check_s"] = time.perf_counter() - t0
+    worlds = v.pop("worlds", [])
+    v["failed_worlds"] = [w for w in worlds if not w["pass"]][:10]
+    return v
+
+
+def polish_step(plan: Any, d: dict, out: Path, steps: int | None) -> tuple[Any, dict, dict]:
+    """``--polish``: optax refinement of the best plan (jaxdex.polish). Returns (plan, plan
+    dict, report); the polished plan replaces the annealed one only when it is accepted
+    (still feasible and not worse), and then the annealed one goes to plan_unpolished.json."""
+    from jaxdex import polish
+
+    kw = {} if steps is None else {"steps": steps}
+    res = polish.polish_plan(plan, **kw)
+    info = dict(res.report)
+    if res.accepted:
+        write_plan(out / "plan_unpolished.json", d)
+        return res.plan, plan_to_dict(res.plan), info
+    return plan, d, info
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,11 +12,13 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
 from jaxdex import planjson, validate
 from jaxdex.mcaplog import read_mcap
+from jaxdex.timing import read_trajectory_csv
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "configs" / "scenes" / "planar_disk_2f.toml"
@@ -145,7 +147,7 @@ def test_run_directory_outputs(tmp_path):
     names = {p.name for p in out.iterdir()}
     assert names == {"notes.txt", "plan.json", "summary.json", "config.json", "scene.toml",
                      "run.mcap", "traces.csv", "energy.png", "acceptance.png",
-                     "temperature.png", "plan.png"}
+                     "temperature.png", "plan.png", "trajectory.csv"}
     assert (out / "notes.txt").read_text() == "kept\n"
     assert (out / "scene.toml").read_bytes() == SCENE.read_bytes()
     d = planjson.read_plan(out / "plan.json")
@@ -165,6 +167,44 @@ def test_run_directory_outputs(tmp_path):
     assert [m[2]["step"] for m in msgs["/anneal/stats"]] == [10, 20, 30]
     assert len(msgs["/scene"]) == len(d["phases"])
     assert (out / "traces.csv").read_text().splitlines()[0].split(",")[:2] == ["step", "best"]
+    # timed by MSRS: trajectory.csv passes through every phase; duration in summary.json
+    traj = read_trajectory_csv(out / "trajectory.csv")
+    assert traj["names"] == [a["name"] for a in d["phases"][0]["agents"]]
+    times = summary["timing"]["phase_times"]
+    assert summary["duration"] > 0 and summary["timing"]["msrs_duration"] == summary["duration"]
+    assert summary["check"] is None and summary["polish"] is None
+    for j, ph in enumerate(d["phases"]):
+        row = int(np.argmin(np.abs(traj["t"] - times[j])))
+        assert abs(traj["t"][row] - times[j]) < 1e-6
+        np.testing.assert_allclose(traj["position"][row], ph["object_pose"]["position"],
+                                   atol=1e-7)
+        np.testing.assert_allclose(traj["centres"][row],
+                                   [a["fingertip_center"] for a in ph["agents"]], atol=1e-7)
+    # the limits hold between samples (finite differences of the written positions)
+    v = np.diff(traj["centres"], axis=0) / np.diff(traj["t"])[:, None, None]
+    assert np.max(np.abs(v)) <= summary["timing"]["limits"]["vmax"] * 1.01
+
+
+def test_check_option_records_verdict_exit_0(tmp_path):
+    """--check: verdict in summary.json; a failing check keeps exit status 0 (planning
+    succeeded) and says so on stderr. The fake plan does not match the scene's sphere
+    (another radius), so it cannot be expected to pass."""
+    out = tmp_path / "run"
+    scene = ROOT / "configs" / "scenes" / "sphere_3f_roll.toml"
+    r = fake_cli(tmp_path, "plan", scene, "--steps", "10", "--chunk", "10", "--no-plots",
+                 "--quiet", "--out", out, "--check", "--check-randomise", "1")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    v = summary["check"]
+    assert isinstance(v["pass"], bool) and v["backend"] == "mujoco" and v["randomised"] == 1
+    assert "check=" in r.stdout
+    if not v["pass"]:
+        assert "physics check failed" in r.stderr and "planning itself succeeded" in r.stderr
+    # the run directory is self-contained: jaxdex check gives the same verdict
+    from jaxdex.cli import main
+
+    rc = main(["check", str(out), "--backend", "mujoco", "--randomise", "1", "--brief"])
+    assert rc == (0 if v["pass"] else 1)
 
 
 def test_default_out_dir(tmp_path):
