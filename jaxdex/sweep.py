@@ -40,10 +40,15 @@ is fitted to the config's ``n_steps`` (for ``reheating`` presets, the base step 
 period and patience are scaled by the same factor).
 
 Running: cells with the same scene and static settings (mode, chains, replicas,
-swap_every, chunk, schedule kind) form a group; a group is split into batches of at
-most ``batch`` cells, each batch is one ``jax.vmap`` over (key, AnnealParams) of the
-engine's ``init`` and ``run_chunk`` (seeds and schedule floats are batch axes), so a
-group compiles once. Cell key: ``PRNGKey(seed)``, split as ``anneal.run`` does, so a
+swap_every, chunk) form a group; a group is split into batches of at most ``batch``
+cells, each batch is one ``jax.vmap`` over (key, AnnealParams) of the engine's ``init``
+and ``run_chunk`` (seeds and schedule floats are batch axes), so a group compiles one
+chunk program. Schedule kinds are not static here: when a scene's configs use several
+kinds, every cell runs a :class:`MixedSchedule` (all kinds' floats plus an index) whose
+numbers equal those of the cell's own schedule. The init program does not depend on the
+mode, so a scene compiles 1 init program per chain count and batch size plus 1 chunk
+program per static group (``COMPILED`` lists the compiles of the process).
+Cell key: ``PRNGKey(seed)``, split as ``anneal.run`` does, so a
 cell reproduces ``anneal.run(PRNGKey(seed), ...)`` and ``jaxdex plan --seed`` (the same
 seed gives the same random numbers in every config: common random numbers).
 
@@ -586,10 +591,10 @@ class Batch:
 
 
 def _static_of(settings: Mapping[str, Any]) -> tuple:
-    sched = settings["schedule"]
-    kinds = (sched.get("kind"), (sched.get("base") or {}).get("kind"))
+    """What must be equal for cells to share a compiled chunk program (the schedule kind
+    need not be: a scene's kinds run as one :class:`MixedSchedule`)."""
     return (settings["mode"], settings["chains"], settings["replicas"], settings["swap_every"],
-            settings["chunk"], kinds)
+            settings["chunk"])
 
 
 def plan_batches(sweep: Sweep) -> list[Batch]:
@@ -612,29 +617,143 @@ def plan_batches(sweep: Sweep) -> list[Batch]:
     return out
 
 
+def _pick(index: Any, xs: Sequence[Any]) -> Any:
+    """``xs[index]`` for a traced integer index (elementwise select; exact)."""
+    import jax.numpy as jnp
+
+    out = xs[0]
+    for i, x in enumerate(xs[1:], start=1):
+        out = jnp.where(index == i, x, out)
+    return out
+
+
+def _pick_tree(index: Any, trees: Sequence[Any]) -> Any:
+    import jax
+
+    return jax.tree_util.tree_map(lambda *xs: _pick(index, xs), *trees)
+
+
+class MixedSchedule:
+    """Several schedule kinds behind one pytree, so that cells of different kinds share
+    one compiled program: ``members`` (one Schedule per kind, static kinds, float
+    leaves) and ``index`` (int, which member this cell uses). Each method evaluates
+    every member (scalar work) and selects the indexed one, so a cell's numbers equal
+    those of its own Schedule. Duck-types :class:`jaxdex.kernels.schedules.Schedule`
+    for :mod:`jaxdex.kernels.anneal` (init, t0, temperature, update, T_end)."""
+
+    kind = "mixed"
+
+    def __init__(self, index: Any, members: tuple):
+        self.index = index
+        self.members = tuple(members)
+
+    def tree_flatten(self):
+        return (self.index, self.members), None
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        return cls(children[0], children[1])
+
+    def __repr__(self) -> str:
+        return f"MixedSchedule({self.index!r}, {[m.kind for m in self.members]})"
+
+    @property
+    def T_end(self) -> Any:
+        return _pick(self.index, [m.T_end for m in self.members])
+
+    def init(self, dtype: Any = None) -> Any:
+        return _pick_tree(self.index, [m.init(dtype) for m in self.members])
+
+    def t0(self) -> Any:
+        return _pick(self.index, [m.t0() for m in self.members])
+
+    def temperature(self, state: Any, step: Any) -> Any:
+        return _pick(self.index, [m.temperature(state, step) for m in self.members])
+
+    def update(self, state: Any, step: Any, accepted: Any, improved: Any) -> Any:
+        return _pick_tree(self.index, [m.update(state, step, accepted, improved)
+                                       for m in self.members])
+
+    def __call__(self, step: Any) -> Any:
+        return self.temperature(self.init(), step)
+
+    def n_steps(self) -> None:
+        return None
+
+
+_MIXED_REGISTERED: list[bool] = []
+
+
+def _register_mixed() -> None:
+    import jax
+
+    if not _MIXED_REGISTERED:
+        jax.tree_util.register_pytree_node_class(MixedSchedule)
+        _MIXED_REGISTERED.append(True)
+
+
+def schedules_of(sweep: Sweep, scene: str) -> tuple[list[Any], dict[str, int]]:
+    """The scene's distinct schedule structures (one representative Schedule each, in
+    order of first appearance) and the member index of each of its configs."""
+    import jax
+
+    from jaxdex.schedules_config import parse_schedule
+
+    reps: list[Any] = []
+    sigs: list[Any] = []
+    index: dict[str, int] = {}
+    for c in sweep.configs:
+        if c.scenes is not None and scene not in c.scenes:
+            continue
+        s = parse_schedule(c.settings["schedule"], sweep.where)
+        sig = jax.tree_util.tree_structure(s)
+        if sig not in sigs:
+            sigs.append(sig)
+            reps.append(s)
+        index[c.config_id] = sigs.index(sig)
+    return reps, index
+
+
+def cell_schedule(sweep: Sweep, scene: str, config_id: str,
+                  members: tuple[list[Any], dict[str, int]] | None = None) -> Any:
+    """The Schedule a cell runs with: its own, or a MixedSchedule when the scene's
+    configs use several schedule kinds (one compiled program for all of them).
+    ``members``: ``schedules_of(sweep, scene)`` when already computed."""
+    from jaxdex.schedules_config import parse_schedule
+
+    _register_mixed()
+    own = parse_schedule(sweep.config(config_id).settings["schedule"], sweep.where)
+    reps, index = members if members is not None else schedules_of(sweep, scene)
+    if len(reps) == 1:
+        return own
+    i = index[config_id]
+    return MixedSchedule(i, tuple(own if j == i else r for j, r in enumerate(reps)))
+
+
 _PROGRAMS: dict = {}
 
 
 def _programs(static: tuple, n: int, k: int, S: int):
-    """Jitted vmapped init and chunk functions for one static group."""
+    """Jitted vmapped init and chunk functions for one static group.
+
+    init does not depend on the mode (the tempering rungs are an argument), so every
+    group of a scene with the same chain count and batch size shares one init program.
+    """
     import jax
 
     from jaxdex.kernels import anneal
 
-    mode, chains, replicas, swap_every, chunk, kinds = static
+    mode, chains, replicas, swap_every, chunk = static
     key = (static, n, k, S)
     if key in _PROGRAMS:
         return _PROGRAMS[key]
-    # init depends on the mode only through the tempering rungs: share it otherwise
-    imode = "tempering" if mode == "tempering" else "chains"
-    ikey = ("init", imode, chains, replicas, kinds, n, k, S)
+    ikey = ("init", chains, n, k, S)
     if ikey not in _PROGRAMS:
 
         @jax.jit
-        def init(keys, params, fn, aux0):
+        def init(keys, params, fn, aux0, rung):
             return jax.vmap(lambda kk, p: anneal.init(
-                kk, fn, n, k, S, chains, p, aux0=aux0, mode=imode, replicas=replicas)
-            )(keys, params)
+                kk, fn, n, k, S, chains, p, aux0=aux0)._replace(rung=rung))(keys, params)
 
         _PROGRAMS[ikey] = (init, {})
     init, icache = _PROGRAMS[ikey]
@@ -649,6 +768,9 @@ def _programs(static: tuple, n: int, k: int, S: int):
     return _PROGRAMS[key]
 
 
+COMPILED: list[str] = []  # names of the programs compiled in this process (compile count)
+
+
 def _compiled(cache: dict, name: str, fn: Callable, args: tuple) -> tuple[Callable, float]:
     import jax
 
@@ -660,6 +782,7 @@ def _compiled(cache: dict, name: str, fn: Callable, args: tuple) -> tuple[Callab
     t = time.perf_counter()
     c = fn.lower(*args).compile()
     cache[sig] = c
+    COMPILED.append(name)
     return c, time.perf_counter() - t
 
 
@@ -684,7 +807,6 @@ def run_batch(batch: Batch, sweep: Sweep, sp: SweepProblem, *, shard: bool = Fal
     import jax.numpy as jnp
 
     from jaxdex.kernels import anneal
-    from jaxdex.schedules_config import parse_schedule
 
     cells = list(batch.cells)
     pad = batch.size - len(cells)
@@ -692,8 +814,11 @@ def run_batch(batch: Batch, sweep: Sweep, sp: SweepProblem, *, shard: bool = Fal
     B = len(run_cells)
     dtype = jnp.dtype(sweep.dtype)
     settings = [sweep.config(c.config_id).settings for c in run_cells]
-    params = _stack([anneal.AnnealParams(parse_schedule(s["schedule"], sweep.where),
-                                         s["ladder_ratio"]) for s in settings], dtype)
+    members = schedules_of(sweep, batch.scene)
+    params = _stack([anneal.AnnealParams(cell_schedule(sweep, batch.scene, c.config_id,
+                                                       members),
+                                         s["ladder_ratio"])
+                     for c, s in zip(run_cells, settings, strict=True)], dtype)
     keys = jnp.stack([jax.random.PRNGKey(c.seed) for c in run_cells])
     ks = jax.vmap(jax.random.split)(keys)
     k_init, k_run = ks[:, 0], ks[:, 1]
@@ -706,9 +831,12 @@ def run_batch(batch: Batch, sweep: Sweep, sp: SweepProblem, *, shard: bool = Fal
 
         k_init, k_run, params, max_steps = shard_chains((k_init, k_run, params, max_steps),
                                                         n_chains=B)
-    c_init, t_ci = _compiled(icache, "init", init, (k_init, params, fn, prob.aux0))
+    mode, chains, replicas = batch.static[:3]
+    rung = jnp.asarray(np.arange(chains, dtype=np.int32) % (replicas if mode == "tempering"
+                                                             else 1))
+    c_init, t_ci = _compiled(icache, "init", init, (k_init, params, fn, prob.aux0, rung))
     t0 = time.perf_counter()
-    states = c_init(k_init, params, fn, prob.aux0)
+    states = c_init(k_init, params, fn, prob.aux0, rung)
     if shard:
         states = shard_chains(states, n_chains=B)
     init_best = np.asarray(jnp.min(states.best_energy, axis=1))

@@ -220,3 +220,61 @@ def test_docstring_example_and_shipped_sweeps_parse():
     assert all(c.settings["chains"] * c.settings["n_steps"] == 16 * 150
                for c in sched.configs)  # equal budget
     assert sw.load_sweep("smoke").cells()
+
+
+MIXED = """
+name = "mixed"
+dtype = "float64"
+scenes = [{toy = "pattern", name = "toyM", n = 3, k = 2, symbols = 3, seed = 2}]
+seeds = [0, 7]
+batch = 2
+[base]
+chains = 8
+n_steps = 40
+chunk = 20
+[[configs]]
+name = "geo"
+schedule = {kind = "geometric", T0 = 0.5, T_end = 1e-3}
+[[configs]]
+name = "lin"
+schedule = {kind = "linear", T0 = 2.0, T_end = 1e-3}
+[[configs]]
+name = "adaptive"
+schedule = {kind = "adaptive", T0 = 1.0, target0 = 0.6, target_decay = 0.95, gain = 0.3}
+[[configs]]
+name = "reheat"
+schedule = "reheat"
+[[configs]]
+name = "tempering"
+schedule = "tempering"
+replicas = 4
+"""
+
+
+def test_schedule_kinds_share_one_program_and_equal_the_engine(tmp_path):
+    """4 schedule kinds in one mode: one chunk program (+1 for tempering, +1 shared init);
+    every cell equals anneal.run with its own (unmixed) schedule."""
+    s = sw.load_sweep(_toy(tmp_path, MIXED))
+    batches = sw.plan_batches(s)
+    assert len(batches) == 5 and len({b.static for b in batches}) == 2
+    n0 = len(sw.COMPILED)
+    t = sw.run_sweep(s, tmp_path / "out", progress=False)
+    assert sorted(sw.COMPILED[n0:]) == ["chunk", "chunk", "init"]
+    sp = sw.toy_problem(n=3, k=2, symbols=3, seed=2, dtype="float64")
+    for i in range(tables.n_rows(t)):
+        cfg = s.config(str(t["config_id"][i])).settings
+        params = anneal.AnnealParams(parse_schedule(cfg["schedule"]), cfg["ladder_ratio"])
+        ref = anneal.run(jax.random.PRNGKey(int(t["seed"][i])), sp.problem, 8, n_steps=40,
+                         chunk=20, params=params, mode=cfg["mode"], replicas=cfg["replicas"],
+                         swap_every=cfg["swap_every"])
+        got = {k: t[k][i] for k in ("best_energy", "evaluations", "steps", "acceptance")}
+        want = {"best_energy": ref.best_energy, "evaluations": ref.evaluations,
+                "steps": ref.steps,
+                "acceptance": float(np.sum(np.asarray(ref.state.accepted))
+                                    / max(int(np.sum(np.asarray(ref.state.step))), 1))}
+        assert got == pytest.approx(want), (t["config_id"][i], t["seed"][i])
+    # the kinds really differ (the selection is not stuck on one member)
+    tr = tables.read_parquet(tmp_path / "out" / "traces.parquet")
+    last = {c: tr["temperature"][(tr["config_id"] == c) & (tr["seed"] == 0)][-1]
+            for c in ("geo", "lin", "adaptive")}
+    assert len({round(float(v), 9) for v in last.values()}) == 3
