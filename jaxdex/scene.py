@@ -49,12 +49,27 @@ size keys (m), all positive, directly in the table:
 ``contact``  initial contact point in the OBJECT BODY frame (dim), on the object
              surface within 1 mm (required). The fingertip centre is
              contact + radius * outward normal.
-``robot``    optional name of a robot that carries the fingertip (DESIGN.md 2.8).
+``robot``    optional robot chain that carries the fingertip (DESIGN.md 2.8), one of
+             "three_arms/arm0".."arm2" (PUMA 560 arms around a table, ball radius
+             0.015), "puma560/tip" (one PUMA, ball 0.015), "puma_hand/f0".."f2" (the
+             hand's fingertips, radius 0.012); ``radius`` must equal that sphere's,
+             each chain at most once, one model per scene. Without an explicit
+             workspace the agent gets the chain's conservative reachable shell
+             (``jaxdex.robots.reach.workspace_for``).
 ``[agents.workspace]``  optional region the fingertip CENTRE must stay in (world):
-             ``shape`` "sphere" (``center``, ``radius``) or "box" (``center``,
-             ``half_extents``, axis-aligned; 2D boxes get z half-extent 0). It must
-             contain the initial fingertip centre (at the start pose).
+             ``shape`` "sphere" (``center``, ``radius``), "box" (``center``,
+             ``half_extents``, axis-aligned; 2D boxes get z half-extent 0) or "shell"
+             (``center``, outer ``radius``, inner ``inner_radius`` (0 <= inner_radius < radius):
+             inner_radius <= |c - center| <= radius). It must contain the initial fingertip
+             centre (at the start pose).
 Fingertips must not overlap each other or penetrate obstacles at the start.
+
+``[robot]`` (optional; only with agents that name a robot)
+----------------------------------------------------------
+``margin``   m, >= 0, default 0.01: widening of the derived reachable shells.
+``palm_position`` (3), ``palm_quaternion`` [w, x, y, z]: the palm (PUMA flange) pose
+             held during a puma_hand plan, default [0.5, 0, 0.5], [0, 1, 0, 0] (palm
+             facing down); only for puma_hand agents.
 
 ``[[obstacles]]``
 -----------------
@@ -95,7 +110,7 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -145,18 +160,32 @@ class ObjectSpec:
 
 @dataclass(frozen=True)
 class WorkspaceSpec:
-    """Region for the fingertip centre: sphere (center, radius) or box (center, half_extents)."""
+    """Region for the fingertip centre: sphere (center, radius), box (center, half_extents)
+    or shell (center, radius = outer radius, inner_radius)."""
 
     shape: str
     center: np.ndarray
     radius: float | None = None
     half_extents: np.ndarray | None = None
+    inner_radius: float | None = None
 
     def contains(self, point: np.ndarray, tol: float = 1e-9) -> bool:
         d = np.asarray(point, float) - self.center
         if self.shape == "sphere":
             return bool(np.linalg.norm(d) <= self.radius + tol)
+        if self.shape == "shell":
+            r = float(np.linalg.norm(d))
+            return bool(self.inner_radius - tol <= r <= self.radius + tol)
         return bool(np.all(np.abs(d) <= self.half_extents + tol))
+
+
+@dataclass(frozen=True)
+class RobotSetup:
+    """Scene ``[robot]`` table: shell margin (m) and the held palm pose (puma_hand)."""
+
+    margin: float = 0.01
+    palm_position: np.ndarray | None = None
+    palm_quaternion: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -230,6 +259,7 @@ class Scene:
     external_wrench: np.ndarray
     planner: PlannerSpec
     source: dict = field(default_factory=dict, compare=False, repr=False)
+    robot: RobotSetup | None = None
 
     def tip_center(self, i: int, pose: Pose | None = None) -> np.ndarray:
         """World centre (3,) of agent i's fingertip at its contact (default: start pose)."""
@@ -389,7 +419,7 @@ def load_scene(path: str | Path) -> Scene:
 
 
 _TOP = ("name", "dim", "gravity", "external_wrench", "object", "agents", "obstacles",
-        "task", "planner")
+        "task", "planner", "robot")
 
 
 def parse_scene(
@@ -434,6 +464,7 @@ def parse_scene(
         raise V.err("agents", agents_raw, "at least one [[agents]] table")
     agents = tuple(_parse_agent(V, f"agents[{i}]", a, i, dim) for i, a in enumerate(agents_raw))
     _unique(V, "agents", [a.name for a in agents])
+    agents, robot_setup = _robot_agents(V, data, agents, dim)
 
     obstacles_raw = data.get("obstacles", [])
     if not isinstance(obstacles_raw, list):
@@ -469,6 +500,7 @@ def parse_scene(
         external_wrench=_ro(wrench),
         planner=planner,
         source=_plain(data),
+        robot=robot_setup,
     )
     _check_geometry(V, scene)
     return scene
@@ -515,17 +547,27 @@ def _parse_agent(V: _V, key: str, raw: Any, i: int, dim: int) -> AgentSpec:
     ws = None
     if "workspace" in raw:
         wkey = f"{key}.workspace"
-        w = V.table(wkey, raw["workspace"], ("shape", "center"), ("radius", "half_extents"))
-        wshape = V.string(f"{wkey}.shape", w["shape"], ("sphere", "box"))
-        need, bad = ("radius", "half_extents") if wshape == "sphere" else ("half_extents",
-                                                                            "radius")
-        if bad in w:
-            raise V.err(f"{wkey}.{bad}", w[bad], f"no {bad} for a {wshape} workspace")
-        if need not in w:
-            raise UserError(f"{V.where}: {wkey}.{need} is missing: expected a value for a "
-                            f"{wshape} workspace")
+        w = V.table(wkey, raw["workspace"], ("shape", "center"),
+                    ("radius", "half_extents", "inner_radius"))
+        wshape = V.string(f"{wkey}.shape", w["shape"], ("sphere", "box", "shell"))
+        need = {"sphere": ("radius",), "box": ("half_extents",),
+                "shell": ("radius", "inner_radius")}[wshape]
+        for bad in ("radius", "half_extents", "inner_radius"):
+            if bad in w and bad not in need:
+                raise V.err(f"{wkey}.{bad}", w[bad], f"no {bad} for a {wshape} workspace")
+        for key_ in need:
+            if key_ not in w:
+                raise UserError(f"{V.where}: {wkey}.{key_} is missing: expected a value for "
+                                f"a {wshape} workspace")
         center = V.vec3(f"{wkey}.center", w["center"], dim)
-        if wshape == "sphere":
+        if wshape == "shell":
+            r = V.number(f"{wkey}.radius", w["radius"], lo=0.0, strict=True)
+            r_in = V.number(f"{wkey}.inner_radius", w["inner_radius"], lo=0.0)
+            if r_in >= r:
+                raise V.err(f"{wkey}.inner_radius", w["inner_radius"],
+                            f"an inner radius below radius = {r:g}")
+            ws = WorkspaceSpec("shell", _ro(center), radius=r, inner_radius=r_in)
+        elif wshape == "sphere":
             r = V.number(f"{wkey}.radius", w["radius"], lo=0.0, strict=True)
             ws = WorkspaceSpec("sphere", _ro(center), radius=r)
         else:
@@ -533,6 +575,67 @@ def _parse_agent(V: _V, key: str, raw: Any, i: int, dim: int) -> AgentSpec:
             ws = WorkspaceSpec("box", _ro(center), half_extents=_ro(h))
     return AgentSpec(name=name, radius=radius, mu=mu, f_min=f_min, contact=_ro(contact),
                      workspace=ws, robot=robot)
+
+
+# --- robots (issue 7): agents carried by robot chains, the [robot] table, derived shells
+def _robot_agents(V: _V, data: Mapping[str, Any], agents: tuple[AgentSpec, ...], dim: int
+                  ) -> tuple[tuple[AgentSpec, ...], RobotSetup | None]:
+    """Check the agents' ``robot`` keys and the ``[robot]`` table; give robot-carried
+    agents without a workspace their reachable shell."""
+    used = [(i, a) for i, a in enumerate(agents) if a.robot is not None]
+    if not used:
+        if "robot" in data:
+            raise V.err("robot", data["robot"], "no [robot] table (no agent names a robot)")
+        return agents, None
+    from jaxdex.robots import reach  # mujoco FK; loaded only for robot scenes
+
+    chains = reach.robot_chains()
+    models: dict[str, int] = {}
+    seen: dict[str, int] = {}
+    for i, a in used:
+        key = f"agents[{i}].robot"
+        if dim != 3:
+            raise V.err(key, a.robot, "no robot in a 2D scene")
+        if a.robot not in chains:
+            raise V.err(key, a.robot, "one of " + ", ".join(repr(c) for c in chains))
+        if a.robot in seen:
+            raise V.err(key, a.robot, f"a chain not used by another agent "
+                                      f"(agents[{seen[a.robot]}] has it)")
+        seen[a.robot] = i
+        model = a.robot.split("/")[0]
+        if models and model not in models:
+            other = next(iter(models))
+            raise V.err(key, a.robot, f"a chain of model {other!r} like agents[{models[other]}]"
+                                      " (one robot model per scene)")
+        models.setdefault(model, i)
+        r_tip = reach.tip_radius(a.robot)
+        if abs(a.radius - r_tip) > 1e-9:
+            raise V.err(f"agents[{i}].radius", a.radius,
+                        f"{r_tip:g}, the radius of the sphere at the tip of {a.robot!r}")
+    hand = "puma_hand" in models
+    setup = RobotSetup()
+    if "robot" in data:
+        opt = ("margin", "palm_position", "palm_quaternion") if hand else ("margin",)
+        r = V.table("robot", data["robot"], (), opt)
+        margin = V.number("robot.margin", r.get("margin", 0.01), lo=0.0)
+        pp = V.vec3("robot.palm_position", r["palm_position"], 3) if "palm_position" in r \
+            else None
+        pq = V.quaternion("robot.palm_quaternion", r["palm_quaternion"]) \
+            if "palm_quaternion" in r else None
+        setup = RobotSetup(margin=margin, palm_position=None if pp is None else _ro(pp),
+                           palm_quaternion=None if pq is None else _ro(pq))
+    if hand:
+        setup = RobotSetup(
+            margin=setup.margin,
+            palm_position=_ro(reach.DEFAULT_PALM_POSITION if setup.palm_position is None
+                              else setup.palm_position),
+            palm_quaternion=_ro(reach.DEFAULT_PALM_QUATERNION if setup.palm_quaternion is None
+                                else setup.palm_quaternion))
+    out = list(agents)
+    for i, a in used:
+        if a.workspace is None:
+            out[i] = replace(a, workspace=reach.workspace_for(a, setup))
+    return tuple(out), setup
 
 
 def _parse_orientation(V: _V, key: str, raw: Mapping[str, Any], dim: int) -> np.ndarray:
@@ -746,6 +849,9 @@ def scene_to_toml(s: Scene) -> str:
                   f"center = {_toml_value(_vec(s, ws.center))}"]
             if ws.shape == "sphere":
                 L.append(f"radius = {_toml_value(ws.radius)}")
+            elif ws.shape == "shell":
+                L += [f"radius = {_toml_value(ws.radius)}",
+                      f"inner_radius = {_toml_value(ws.inner_radius)}"]
             else:
                 L.append(f"half_extents = {_toml_value(_vec(s, ws.half_extents))}")
     for ob in s.obstacles:
@@ -759,6 +865,11 @@ def scene_to_toml(s: Scene) -> str:
                   f"half_extents = {_toml_value(_vec(s, ob.half_extents))}"]
             L.append(f"quaternion = {_toml_value(ob.quaternion)}" if s.dim == 3
                      else f"angle = {_toml_value(_angle(ob.quaternion))}")
+    if s.robot is not None:  # robots (issue 7)
+        L += ["", "[robot]", f"margin = {_toml_value(s.robot.margin)}"]
+        if s.robot.palm_position is not None:
+            L += [f"palm_position = {_toml_value(s.robot.palm_position)}",
+                  f"palm_quaternion = {_toml_value(s.robot.palm_quaternion)}"]
     L += ["", "[task]", f"kind = {_toml_value(s.task.kind)}"]
     if s.task.goal_contacts is not None:
         L.append("goal_contacts = "

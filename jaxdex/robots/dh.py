@@ -64,7 +64,7 @@ PUMA_FLANGE_OFFSET = 0.05625
 # Spherical end effector of the bare arm (three-arm scene): a short stick on the flange
 # ending in a ball whose centre is the agent point.
 PUMA_TOOL_LENGTH = 0.06
-PUMA_TOOL_RADIUS = 0.025
+PUMA_TOOL_RADIUS = 0.015
 
 # TUB-PC-like finger (three per hand, 3 revolute joints each). The real TUB-PC
 # dimensions are not published in the thesis summary: these are assumed values of a

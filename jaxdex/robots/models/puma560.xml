@@ -51,7 +51,7 @@
                   <geom name="puma_flange_g" class="link" type="cylinder" size="0.03 0.028125" pos="0 0 0.028125"/>
                   <site name="puma_flange" pos="0 0 0.05625" size="0.006"/>
                   <geom name="puma_stick_g" class="link" type="capsule" size="0.012" fromto="0 0 0.05625 0 0 0.11624999999999999"/>
-                  <geom name="puma_tip_g" class="fingertip" type="sphere" size="0.025" pos="0 0 0.11624999999999999"/>
+                  <geom name="puma_tip_g" class="fingertip" type="sphere" size="0.015" pos="0 0 0.11624999999999999"/>
                   <site name="puma_tip" pos="0 0 0.11624999999999999" size="0.006"/>
                 </body>
               </body>

@@ -54,7 +54,7 @@
                   <geom name="arm0_flange_g" class="link" type="cylinder" size="0.03 0.028125" pos="0 0 0.028125"/>
                   <site name="arm0_flange" pos="0 0 0.05625" size="0.006"/>
                   <geom name="arm0_stick_g" class="link" type="capsule" size="0.012" fromto="0 0 0.05625 0 0 0.11624999999999999"/>
-                  <geom name="arm0_tip_g" class="fingertip" type="sphere" size="0.025" pos="0 0 0.11624999999999999"/>
+                  <geom name="arm0_tip_g" class="fingertip" type="sphere" size="0.015" pos="0 0 0.11624999999999999"/>
                   <site name="arm0_tip" pos="0 0 0.11624999999999999" size="0.006"/>
                 </body>
               </body>
@@ -88,7 +88,7 @@
                   <geom name="arm1_flange_g" class="link" type="cylinder" size="0.03 0.028125" pos="0 0 0.028125"/>
                   <site name="arm1_flange" pos="0 0 0.05625" size="0.006"/>
                   <geom name="arm1_stick_g" class="link" type="capsule" size="0.012" fromto="0 0 0.05625 0 0 0.11624999999999999"/>
-                  <geom name="arm1_tip_g" class="fingertip" type="sphere" size="0.025" pos="0 0 0.11624999999999999"/>
+                  <geom name="arm1_tip_g" class="fingertip" type="sphere" size="0.015" pos="0 0 0.11624999999999999"/>
                   <site name="arm1_tip" pos="0 0 0.11624999999999999" size="0.006"/>
                 </body>
               </body>
@@ -122,7 +122,7 @@
                   <geom name="arm2_flange_g" class="link" type="cylinder" size="0.03 0.028125" pos="0 0 0.028125"/>
                   <site name="arm2_flange" pos="0 0 0.05625" size="0.006"/>
                   <geom name="arm2_stick_g" class="link" type="capsule" size="0.012" fromto="0 0 0.05625 0 0 0.11624999999999999"/>
-                  <geom name="arm2_tip_g" class="fingertip" type="sphere" size="0.025" pos="0 0 0.11624999999999999"/>
+                  <geom name="arm2_tip_g" class="fingertip" type="sphere" size="0.015" pos="0 0 0.11624999999999999"/>
                   <site name="arm2_tip" pos="0 0 0.11624999999999999" size="0.006"/>
                 </body>
               </body>

@@ -1,0 +1,279 @@
+"""Robot outputs of a plan (issue 7): joint paths by IK, MSRS-timed references, joint states.
+
+``robot_joints(scene, plan)`` runs batched IK (pytorch-kinematics, joint limits, retries,
+warm-started) for every phase of a plan.json dict and for ``per_segment - 1`` points
+between consecutive phases (fingertip centres interpolated linearly), and reports the
+worst residual, the largest joint step between neighbouring samples (a branch flip shows
+as a large step) and whether every joint stays inside its range. ``references(...)``
+times the joint path of all robots with one MSRS lambda (improved mode, cubic spline
+through the dense IK samples) and samples joint position references and contact force
+references (linear in the phase parameter) every ``dt`` (3 ms, the thesis's controller
+period). ``write_outputs(scene, plan, out)`` does both, adds per-phase ``joints``
+{robot: [q...]} to the plan dict and writes ``references.csv`` and ``robots.json``.
+
+Needs the ``robots`` extra (torch); ``jaxdex.robots.require_torch`` raises a one-line
+UserError naming it.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Mapping
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from jaxdex.errors import UserError
+from jaxdex.robots.reach import robot_of_chain
+
+DT = 0.003  # s, controller period of the thesis
+PER_SEGMENT = 4  # IK samples per phase interval (phase points included)
+MAX_STEP = 0.1  # rad, largest joint change between neighbouring samples (no branch flip)
+TOL = 1e-3  # m, IK residual bound of the acceptance criteria
+# Assumed joint limits for the references (rad/s, rad/s^2, rad/s^3): PUMA arm joints,
+# then hand finger joints. Moderate values well inside the PUMA 560 capabilities.
+ARM_LIMITS = (0.8, 2.0, 10.0)
+FINGER_LIMITS = (1.5, 4.0, 20.0)
+
+
+class RobotJoints(NamedTuple):
+    """IK result of a plan. robots: names in order; joint_names: per robot;
+    q: per robot (T, n) dense joints; phase_index (n+1,) rows of q at the phases;
+    residual (T, k) agent-point error (m); step (T, R) max |dq| to the previous sample;
+    inside (T, R) joints within limits; success (T, R); report: summary numbers."""
+
+    robots: tuple[str, ...]
+    joint_names: dict[str, tuple[str, ...]]
+    q: dict[str, np.ndarray]
+    phase_index: np.ndarray
+    residual: np.ndarray
+    step: np.ndarray
+    inside: np.ndarray
+    success: np.ndarray
+    report: dict
+
+
+def _tips(plan: Mapping) -> np.ndarray:
+    """Fingertip centres (n+1, k, 3) of a plan.json dict."""
+    rows = []
+    for j, ph in enumerate(plan["phases"]):
+        row = []
+        for ag in ph["agents"]:
+            c = ag.get("fingertip_center")
+            if c is None or any(v is None for v in c):
+                raise UserError(f"plan phase {j}: agent {ag['name']} has no fingertip centre: "
+                                "expected finite fingertip centres for robot IK")
+            row.append(c)
+        rows.append(row)
+    return np.asarray(rows, dtype=float)
+
+
+def robot_chains_of(scene: Any) -> list[str]:
+    """Agent chains of a robot scene in agent order (UserError when an agent has none)."""
+    chains = [a.robot for a in scene.agents]
+    if any(c is None for c in chains):
+        raise UserError(f"{scene.name}: every agent needs a robot for robot outputs "
+                        "(some agents name none)")
+    return chains
+
+
+def robot_joints(
+    scene: Any,
+    plan: Mapping,
+    *,
+    per_segment: int = PER_SEGMENT,
+    max_step: float = MAX_STEP,
+    tol: float = TOL,
+    retries: int = 8,
+    seed: int = 0,
+) -> RobotJoints:
+    """IK of a plan.json dict for the robots of ``scene`` (see the module docstring)."""
+    from jaxdex.robots import require_torch
+
+    require_torch()
+    from jaxdex.robots import joint_paths as jp
+    from jaxdex.robots.robot import chain_spec, load_model, mujoco_site_poses
+
+    chains = robot_chains_of(scene)
+    model = chains[0].split("/")[0]
+    tips = _tips(plan)  # (n+1, k, 3)
+    dense = jp.densify(tips, per_segment)  # (T, k, 3)
+    T = dense.shape[0]
+    phase_index = np.arange(tips.shape[0]) * per_segment
+    if model == "puma_hand":
+        order = [int(c.split("/f")[1]) for c in chains]  # finger of each agent
+        finger_tips = np.zeros((T, 3, 3))
+        finger_tips[:, order] = dense
+        missing = sorted(set(range(3)) - set(order))
+        if missing:
+            raise UserError(f"{scene.name}: puma_hand scenes need agents for all three "
+                            f"fingers (missing f{missing[0]})")
+        setup = scene.robot
+        pos = np.tile(np.asarray(setup.palm_position, float), (T, 1))
+        quat = np.tile(np.asarray(setup.palm_quaternion, float), (T, 1))
+        path = jp.puma_hand_joint_path(pos, quat, finger_tips, max_step=max_step, tol=tol,
+                                       retries=retries, seed=seed)
+        robots = ("puma_hand",)
+        q = {"puma_hand": path.q[:, 0]}
+        names = {"puma_hand": chain_spec("puma_hand/flange").joints + tuple(
+            j for k in range(3) for j in chain_spec(f"hand/f{k}").joints)}
+        full_model = load_model("puma_hand")
+        sites = tuple(chain_spec(c).tip for c in chains)
+        P, _ = mujoco_site_poses(full_model, q["puma_hand"], sites, names["puma_hand"])
+        residual = np.linalg.norm(P[..., :3, 3] - dense, axis=-1)
+        limits = {"puma_hand": full_model.jnt_range[[full_model.joint(n).id
+                                                     for n in names["puma_hand"]]]}
+    else:
+        path = jp.arms_joint_path(tuple(chains), dense, max_step=max_step, retries=retries,
+                                  seed=seed)
+        robots = tuple(robot_of_chain(c) for c in chains)
+        q = {r: path.q[:, i] for i, r in enumerate(robots)}
+        names = {r: chain_spec(c).joints for r, c in zip(robots, chains, strict=True)}
+        residual = np.zeros((T, len(chains)))
+        limits = {}
+        for i, (r, c) in enumerate(zip(robots, chains, strict=True)):  # MuJoCo FK check
+            spec = chain_spec(c)
+            m = load_model(spec.model)
+            P, _ = mujoco_site_poses(m, q[r], (spec.tip,), spec.joints)
+            residual[:, i] = np.linalg.norm(P[:, 0, :3, 3] - dense[:, i], axis=-1)
+            limits[r] = m.jnt_range[[m.joint(n).id for n in spec.joints]]
+    step = np.zeros((T, len(robots)))
+    inside = np.zeros((T, len(robots)), bool)
+    for i, r in enumerate(robots):
+        step[1:, i] = np.abs(np.diff(q[r], axis=0)).max(axis=1)
+        lim = limits[r]
+        inside[:, i] = np.all((q[r] >= lim[:, 0] - 1e-9) & (q[r] <= lim[:, 1] + 1e-9), axis=1)
+    res_r = np.zeros((T, len(robots)))
+    for i, c in enumerate(chains):
+        r = robots.index(robot_of_chain(c))
+        res_r[:, r] = np.maximum(res_r[:, r], residual[:, i])
+    success = (res_r <= tol) & inside & (step <= max_step)
+    report = {
+        "samples": int(T), "per_segment": int(per_segment), "phases": int(tips.shape[0]),
+        "max_residual_m": float(residual.max()), "mean_residual_m": float(residual.mean()),
+        "max_step_rad": float(step.max()), "limits_ok": bool(inside.all()),
+        "tol_m": float(tol), "max_step_bound_rad": float(max_step),
+        "success_fraction": float(success.mean()), "ok": bool(success.all()),
+    }
+    return RobotJoints(robots, names, q, phase_index, residual, step, inside, success, report)
+
+
+def phase_joints(rj: RobotJoints) -> list[dict[str, list[float]]]:
+    """Per phase {robot: [q...]} for plan.json."""
+    return [{r: [float(x) for x in rj.q[r][i]] for r in rj.robots} for i in rj.phase_index]
+
+
+def joint_limits_for(rj: RobotJoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Concatenated vmax, amax, jmax (d,) of all robots' joints (ARM_/FINGER_LIMITS)."""
+    lims = []
+    for r in rj.robots:
+        for name in rj.joint_names[r]:
+            lims.append(FINGER_LIMITS if name.startswith("hand_") else ARM_LIMITS)
+    a = np.asarray(lims, dtype=float)
+    return a[:, 0], a[:, 1], a[:, 2]
+
+
+class References(NamedTuple):
+    """Sampled references: t (S,); lam (S,) phase parameter (0 .. n); q (S, d) all robots'
+    joints in ``columns`` order; qd (S, d); forces (S, k, 3) per agent; duration (s);
+    summary (MSRS summary dict)."""
+
+    t: np.ndarray
+    lam: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    forces: np.ndarray
+    columns: tuple[str, ...]
+    agents: tuple[str, ...]
+    duration: float
+    summary: dict
+
+
+def references(rj: RobotJoints, plan: Mapping, *, dt: float = DT,
+               mode: str = "improved") -> References:
+    """MSRS-timed joint and force references of all robots on one lambda.
+
+    The path is the not-a-knot cubic spline through the dense IK samples with knots
+    i / per_segment (so lambda counts phases); rest to rest.
+    """
+    from jaxdex import msrs
+
+    pts = np.concatenate([rj.q[r] for r in rj.robots], axis=1)
+    per = int(rj.report["per_segment"])
+    knots = np.arange(pts.shape[0], dtype=float) / per
+    vmax, amax, jmax = joint_limits_for(rj)
+    traj = msrs.plan({"kind": "spline", "points": pts, "knots": knots}, vmax, amax, jmax,
+                     mode=mode)
+    t = np.arange(0.0, traj.duration + 0.5 * dt, dt)
+    t[-1] = min(t[-1], traj.duration)
+    q, qd, _, _ = traj.sample(t)
+    lam = traj.lam(t)[0]
+    f = np.asarray([[ag["force"] if ag.get("force") is not None else [np.nan] * 3
+                     for ag in ph["agents"]] for ph in plan["phases"]], dtype=float)
+    f = np.nan_to_num(f)  # released agents (no force) -> 0
+    phases = np.arange(f.shape[0], dtype=float)
+    forces = np.stack([np.stack([np.interp(lam, phases, f[:, i, c]) for c in range(3)], -1)
+                       for i in range(f.shape[1])], axis=1)
+    columns = tuple(n for r in rj.robots for n in rj.joint_names[r])
+    agents = tuple(ag["name"] for ag in plan["phases"][0]["agents"])
+    summary = traj.summary()
+    return References(t, lam, q, qd, forces, columns, agents, float(traj.duration), summary)
+
+
+def references_csv(ref: References) -> str:
+    """CSV text: t, lambda, one column per joint, then <agent>_fx, _fy, _fz."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["t", "lambda", *ref.columns,
+                *(f"{a}_f{c}" for a in ref.agents for c in "xyz")])
+    for s in range(ref.t.shape[0]):
+        w.writerow([f"{ref.t[s]:.6f}", f"{ref.lam[s]:.9g}",
+                    *(f"{x:.9g}" for x in ref.q[s]),
+                    *(f"{x:.6g}" for x in ref.forces[s].reshape(-1))])
+    return buf.getvalue()
+
+
+def joint_state_messages(ref: References, *, every: int = 10) -> list[tuple[float, dict]]:
+    """foxglove.JointStates payloads (without timestamp) every ``every`` samples:
+    [(t, {"joints": [{"name", "position", "velocity"}]})]."""
+    out = []
+    idx = list(range(0, ref.t.shape[0], every))
+    if idx[-1] != ref.t.shape[0] - 1:
+        idx.append(ref.t.shape[0] - 1)
+    for s in idx:
+        out.append((float(ref.t[s]), {"joints": [
+            {"name": n, "position": float(ref.q[s, i]), "velocity": float(ref.qd[s, i])}
+            for i, n in enumerate(ref.columns)]}))
+    return out
+
+
+def write_outputs(scene: Any, plan: dict, out: Any, *, log: Any = None,
+                  dt: float = DT, seed: int = 0) -> dict:
+    """IK + references for a robot scene: sets ``plan["phases"][j]["joints"]``, writes
+    ``out/references.csv`` and ``out/robots.json``, logs joint states on ``log`` (a
+    McapLog with ``log_joint_states``) when given. Returns the robots.json dict."""
+    import time
+    from pathlib import Path
+
+    from jaxdex.planjson import atomic_write_text, write_json
+
+    out = Path(out)
+    t0 = time.perf_counter()
+    rj = robot_joints(scene, plan, seed=seed)
+    t_ik = time.perf_counter() - t0
+    for ph, joints in zip(plan["phases"], phase_joints(rj), strict=True):
+        ph["joints"] = joints
+    t0 = time.perf_counter()
+    ref = references(rj, plan, dt=dt)
+    t_ref = time.perf_counter() - t0
+    atomic_write_text(out / "references.csv", references_csv(ref))
+    if log is not None and hasattr(log, "log_joint_states"):
+        log.log_joint_states(joint_state_messages(ref))
+    info = {"robots": list(rj.robots), "joints": {r: list(rj.joint_names[r]) for r in rj.robots},
+            "ik": rj.report, "ik_s": t_ik, "references_s": t_ref, "dt": dt,
+            "duration_s": ref.duration, "msrs": ref.summary,
+            "limits": {"arm": ARM_LIMITS, "finger": FINGER_LIMITS},
+            "references": str(out / "references.csv")}
+    write_json(out / "robots.json", info)
+    return info
