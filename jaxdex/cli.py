@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "sweep": "jaxdex.cmd_sweep",
     "plot": "jaxdex.cmd_plot",
     "tune": "jaxdex.cmd_tune",
+    "figs": "jaxdex.cmd_figs",
 }
 
 
