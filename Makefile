@@ -35,5 +35,10 @@ demo: $(STAMP)
 	$(BIN)/jaxdex plan configs/scenes/box_3f_rotate.toml --chains 128 --steps 300 --chunk 50 \
 		--out runs/demo --force
 
+# Regenerate every paper figure of paper_figs/ (thesis figures and statistical plots).
+.PHONY: figs
+figs: $(STAMP)
+	$(BIN)/jaxdex figs
+
 clean:
 	rm -rf $(VENV) build *.egg-info
