@@ -40,7 +40,7 @@ MODES = ("chains", "single", "tempering", "random", "greedy")
 SCHEDULES = ("default", "geometric", "linear", "logarithmic", "adaptive", "reheating")
 OUTPUTS = ("plan.json", "trajectory.csv", "summary.json", "config.json", "scene.toml",
            "run.mcap", "traces.csv", "energy.png", "acceptance.png", "temperature.png",
-           "plan.png", "plan_unpolished.json")
+           "plan.png", "plan_unpolished.json", "references.csv", "robots.json")
 CHECK_BACKENDS = ("auto", "mjx", "mujoco")
 TEMPERING_REPLICAS = 8
 
@@ -155,6 +155,10 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.time()
     scene_path = Path(args.scene)
     scene = load_scene(scene_path)  # UserError -> exit 2, nothing written
+    if any(a.robot for a in scene.agents):  # robots (issue 7): torch extra, before any output
+        from jaxdex.robots import require_torch
+
+        require_torch()
     scene_bytes = scene_path.read_bytes()
     out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-{args.seed}"
     check_out_dir(out, args.force)
@@ -233,6 +237,11 @@ def run(args: argparse.Namespace) -> int:
             plan, d, polish_info = polish_step(plan, d, out, args.polish_steps)
             if (out / "plan_unpolished.json").is_file():
                 outputs["plan_unpolished.json"] = str(out / "plan_unpolished.json")
+        robot_info = None
+        if any(a.robot for a in scene.agents):  # robots (issue 7): IK joints, references
+            from jaxdex.robots.outputs import plan_hook
+
+            robot_info = plan_hook(scene, d, out, log, outputs, seed=args.seed)
         write_plan(out / "plan.json", d)
         outputs["plan.json"] = str(out / "plan.json")
         log.log_plan(d)
@@ -283,6 +292,7 @@ def run(args: argparse.Namespace) -> int:
                            "failed": [k for k, c in report["checks"].items() if not c["pass"]],
                            "failures": report["failures"][:10]},
             "plot_error": plot_error,
+            "robots": robot_info,
             "stats": {k: v for k, v in stats.items() if k not in (
                 "chains", "steps", "energy_evaluations", "compile_s", "run_s", "device")},
             "outputs": outputs,

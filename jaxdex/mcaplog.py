@@ -138,6 +138,14 @@ PLAN_PHASE_SCHEMA = {
     },
 }
 
+# robots (issue 7): registered by McapLog.log_joint_states when a robot plan is logged
+JOINT_STATES_SCHEMA = {
+    "type": "object", "title": "foxglove.JointStates",
+    "properties": {"timestamp": _TIME, "joints": {"type": "array", "items": {
+        "type": "object", "title": "foxglove.JointState",
+        "properties": {"name": {"type": "string"}, "position": _NUM, "velocity": _NUM}}}},
+}
+
 TOPICS = {
     "/anneal/stats": ANNEAL_STATS_SCHEMA,
     "/scene": SCENE_UPDATE_SCHEMA,
@@ -428,6 +436,26 @@ class McapLog:
                 "in_contact": {ag["name"]: bool(ag["in_contact"]) for ag in ph["agents"]},
             }, tns)
         self._flush()
+
+    # -- robots (issue 7): joint references as foxglove.JointStates on /robot/joint_states
+    def log_joint_states(self, messages: Sequence[tuple[float, Mapping]],
+                         t0_ns: int | None = None) -> None:
+        """Joint states [(t s, {"joints": [{"name", "position", "velocity"}]})] on
+        ``/robot/joint_states`` (schema foxglove.JointStates, registered on first use),
+        on a timeline starting at t0_ns (default now); flushed."""
+        topic = "/robot/joint_states"
+        if topic not in self._channels:
+            sid = self._writer.register_schema(
+                name=JOINT_STATES_SCHEMA["title"], encoding="jsonschema",
+                data=json.dumps(JOINT_STATES_SCHEMA).encode())
+            self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=sid)
+        t0 = time.time_ns() if t0_ns is None else int(t0_ns)
+        with deferred_sigint():
+            for t, msg in messages:
+                tns = t0 + int(round(float(t) * 1e9))
+                self.write(topic, {"timestamp": stamp(tns), **msg}, tns)
+            self._flush()
 
     def close(self) -> None:
         """Write the MCAP summary and footer and close the file (idempotent)."""

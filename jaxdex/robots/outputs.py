@@ -277,3 +277,34 @@ def write_outputs(scene: Any, plan: dict, out: Any, *, log: Any = None,
             "references": str(out / "references.csv")}
     write_json(out / "robots.json", info)
     return info
+
+
+def plan_hook(scene: Any, plan: dict, out: Any, log: Any = None,
+              outputs: dict | None = None, *, seed: int = 0) -> dict | None:
+    """``jaxdex plan``'s robot step: ``write_outputs`` for robot scenes (None otherwise).
+
+    A failure (IK, MSRS) does not lose the plan: it is returned as {"error": ...} and
+    warned about on stderr. ``outputs`` (name -> path) gains the files written.
+    """
+    import sys
+
+    if not any(getattr(a, "robot", None) for a in scene.agents):
+        return None
+    try:
+        info = write_outputs(scene, plan, out, log=log, seed=seed)
+    except UserError:
+        raise
+    except Exception as exc:  # keep the plan; report the failure
+        msg = f"{type(exc).__name__}: {exc}"
+        sys.stderr.write(f"jaxdex plan: warning: robot outputs failed: {msg}\n")
+        return {"error": msg}
+    if outputs is not None:
+        for name in ("references.csv", "robots.json"):
+            outputs[name] = str(out / name) if hasattr(out, "__truediv__") else name
+    ik = info["ik"]
+    sys.stderr.write(
+        f"jaxdex plan: robots {', '.join(info['robots'])}: IK max residual "
+        f"{ik['max_residual_m'] * 1e3:.3g} mm, max joint step {ik['max_step_rad']:.3g} rad, "
+        f"limits {'ok' if ik['limits_ok'] else 'VIOLATED'}; references "
+        f"{info['duration_s']:.3g} s at {info['dt'] * 1e3:g} ms\n")
+    return info
