@@ -1,0 +1,902 @@
+"""Global planner (thesis 1.1, 2.1, 2.2, Fig. 5; DESIGN.md 2.7): A* over object poses and
+contact sets, with contact relocation and static obstacles as pseudo-agents.
+
+Nodes are (object pose, contact set): the pose lives on a lattice generated from the start
+by rotation steps about the goal rotation axis (about z in 2D), translation steps along the
+world axes (only when the goal is displaced), "place" moves (translate along -n of a plane
+obstacle until the object touches it), "lift" moves (back along +n by the start's height
+above that plane) and a final snap onto the goal pose; the contact set gives, for every
+agent, an index into a candidate set of body-frame contact points on the object surface
+(:func:`candidate_contacts`; the agents' start contacts come first). Edges:
+
+- motion: the object moves by one lattice step in ``edge_phases`` phases with every agent
+  holding its contact (the local plan whose V matrix is all "0": contacts fixed on the
+  object, fingertips carried along). Every phase end is checked exactly: fingertips inside
+  their workspaces, clear of each other (``margin``) and of obstacles, the object clear of
+  obstacles (and not touching them before the last phase), and a Clarabel SOC force solve
+  (:func:`jaxdex.force.solve_exact`) of the agents plus the pseudo-agents finds equilibrium;
+- relocation: agent i releases; the other agents plus the pseudo-agents (object corners or
+  support points touching a plane obstacle, with the obstacle's mu) must hold the object
+  (exact solve); the fingertip retreats along its normal, travels around the object on a
+  path pushed out to a clearance (checked densely against the object, obstacles, the other
+  fingertips and its workspace) and lands on a candidate contact; the new contact set must
+  be in equilibrium again.
+
+Cost = motion length (|dp| + L |dtheta|, L the object's bounding radius) + ``w_energy`` *
+Kf * sum of contact force magnitudes over the edge's phases + ``w_reloc`` * Krel per
+relocation; the heuristic |p - p_goal| + L angle(q, q_goal) is admissible and consistent
+(each motion edge costs at least its length, the metric obeys the triangle inequality).
+``epsilon > 1`` turns A* into weighted A* (faster, cost within epsilon of optimal).
+
+The result (:class:`GlobalPlan`) carries the per-phase arrays of a local ``Plan`` plus
+``obstacle_contacts``, ``subgoals`` and ``relocations``, so :func:`jaxdex.planjson
+.plan_to_dict` writes it in the same plan.json format (modes "0", "release", "place";
+``in_contact`` False and null contact point/normal for a released agent).
+
+Shapes: points/normals (k, 3) world or body; poses: position (3,), quaternion (4,) [w,x,y,z].
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jaxdex.force import solve_exact
+from jaxdex.kernels import shapes
+
+POSE_DECIMALS = 7  # node keys: positions rounded to 0.1 um, quaternions to 1e-7
+TOUCH_TOL = 1e-6  # m: an object feature point this close to a plane touches it
+
+
+# ----------------------------------------------------------------------------- rotations
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a * b of quaternions [w, x, y, z] (4,)."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    ])
+
+
+def quat_axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Unit quaternion (4,) of a rotation by ``angle`` about ``axis`` (3,)."""
+    a = np.asarray(axis, float)
+    a = a / np.linalg.norm(a)
+    return np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * a])
+
+
+def quat_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) of a quaternion [w, x, y, z]."""
+    w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def quat_angle(a: np.ndarray, b: np.ndarray) -> float:
+    """Rotation angle (rad, in [0, pi]) between two orientations."""
+    d = abs(float(np.dot(a, b)) / (np.linalg.norm(a) * np.linalg.norm(b)))
+    return 2.0 * math.acos(min(1.0, d))
+
+
+def slerp(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
+    """Spherical interpolation from a to b at fraction t (shortest arc)."""
+    a = np.asarray(a, float) / np.linalg.norm(a)
+    b = np.asarray(b, float) / np.linalg.norm(b)
+    d = float(a @ b)
+    if d < 0:
+        b, d = -b, -d
+    if d > 1 - 1e-12:
+        q = a + t * (b - a)
+    else:
+        th = math.acos(min(d, 1.0))
+        q = (math.sin((1 - t) * th) * a + math.sin(t * th) * b) / math.sin(th)
+    return q / np.linalg.norm(q)
+
+
+def _canon(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, float) / np.linalg.norm(q)
+    for v in q:  # sign convention: first non-negligible component positive
+        if abs(v) > 1e-9:
+            return q if v > 0 else -q
+    return q
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Object pose: position (3,), unit quaternion (4,) [w, x, y, z]."""
+
+    position: np.ndarray
+    quaternion: np.ndarray
+
+    def key(self) -> tuple:
+        p = np.round(np.asarray(self.position, float), POSE_DECIMALS) + 0.0
+        q = np.round(_canon(self.quaternion), POSE_DECIMALS) + 0.0
+        return tuple(p.tolist()) + tuple(q.tolist())
+
+    def R(self) -> np.ndarray:
+        return quat_matrix(self.quaternion)
+
+    def world(self, p_body: np.ndarray) -> np.ndarray:
+        """Body-frame points (..., 3) to world."""
+        return np.asarray(p_body, float) @ self.R().T + self.position
+
+    def body(self, p_world: np.ndarray) -> np.ndarray:
+        """World points (..., 3) to the body frame."""
+        return (np.asarray(p_world, float) - self.position) @ self.R()
+
+
+def interpolate(a: Pose, b: Pose, t: float) -> Pose:
+    """Pose at fraction t of the straight (lerp + slerp) motion a -> b."""
+    return Pose(a.position + t * (b.position - a.position), slerp(a.quaternion, b.quaternion, t))
+
+
+# ----------------------------------------------------------------------------- options, result
+
+
+@dataclass(frozen=True)
+class GlobalOptions:
+    """Settings of the global planner (None = derived from the scene).
+
+    rot_step (rad): lattice rotation step (default: the goal angle split into steps of at
+    most ``max_rot_step``); trans_step (m): translation step (default: the bounding radius);
+    edge_phases: phases per motion edge; grid: candidate contact points per face side
+    (boxes, rectangles) or rays (other shapes, ``grid**2`` in 3D, ``4*grid`` in 2D), over
+    the fraction ``extent`` of each half side;
+    relocation / obstacles_as_contacts: the two extensions (off = ablation);
+    clearance (m): fingertip clearance while travelling (default 0.5 radius);
+    w_energy, w_reloc: cost weights (metres per energy unit; metres per relocation,
+    times the scene's Krel); epsilon: heuristic inflation (1 = A*);
+    max_expansions, time_limit_s: search budget (then the task is reported unsolvable).
+    """
+
+    rot_step: float | None = None
+    max_rot_step: float = math.radians(30.0)
+    trans_step: float | None = None
+    edge_phases: int = 2
+    grid: int = 3
+    extent: float = 0.75
+    relocation: bool = True
+    obstacles_as_contacts: bool = True
+    clearance: float | None = None
+    w_energy: float = 0.01
+    w_reloc: float = 0.01
+    epsilon: float = 1.0
+    max_expansions: int = 20000
+    time_limit_s: float = 600.0
+    margin: float | None = None
+
+
+@dataclass
+class GlobalPlan:
+    """Result of :func:`plan` (P phases incl. phase 0 = start, k agents; numpy).
+
+    Same per-phase fields as ``local_plan.Plan`` (modes (P-1, k) str, times (P,),
+    object_position (P, 3), object_quaternion (P, 4), contact_point / normal /
+    tip_center / forces (P, k, 3) (NaN contact for a released agent), in_contact (P, k),
+    phase_ok (P,)), plus obstacle_contacts (per phase, list of dicts), subgoals (list of
+    dicts: pose, contacts, kind of the edge that reaches it), relocations (list of dicts),
+    stats (search statistics) and reason (why it failed, "" when feasible).
+    """
+
+    scene: Any
+    seed: int
+    feasible: bool
+    energy: float
+    modes: np.ndarray
+    times: np.ndarray
+    object_position: np.ndarray
+    object_quaternion: np.ndarray
+    contact_point: np.ndarray
+    normal: np.ndarray
+    tip_center: np.ndarray
+    in_contact: np.ndarray
+    forces: np.ndarray
+    phase_ok: np.ndarray
+    obstacle_contacts: list
+    subgoals: list
+    relocations: list
+    stats: dict
+    terms: dict = field(default_factory=dict)
+    reason: str = ""
+    goal_reached: bool = True
+    config: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- geometry
+
+
+def _obj_dict(scene: Any) -> dict:
+    d = {"shape": str(scene.object.shape)}
+    for k, v in dict(scene.object.size).items():
+        d[k] = np.asarray(v, float).tolist() if np.ndim(v) else float(v)
+    return d
+
+
+def _sdf(obj: dict, p: np.ndarray) -> float:
+    from jaxdex.validate import sdf
+
+    return sdf(obj, p)
+
+
+def _sdf_many(obj: dict, P: np.ndarray) -> np.ndarray:
+    """Vectorised signed distance of body points (S, 3) (validate.sdf for other shapes)."""
+    shape = obj["shape"]
+    if shape in ("sphere", "disk"):
+        q = P if shape == "sphere" else P[:, :2]
+        return np.linalg.norm(q, axis=-1) - float(obj["radius"])
+    if shape == "box":
+        return _box_sdf(np.asarray(obj["half_extents"], float), P)
+    if shape == "rectangle":
+        h = np.asarray(obj["half_extents"], float)[:2]
+        cr = float(obj.get("corner_radius", 0.0) or 0.0)
+        return _box_sdf(h - cr, P[:, :2]) - cr
+    return np.array([_sdf(obj, p) for p in P])
+
+
+def _outward(scene: Any, p_body: np.ndarray) -> np.ndarray:
+    n = np.asarray(shapes.normal(scene.object.shape, scene.object.size, np.asarray(p_body)),
+                   float)
+    n3 = np.zeros(3)
+    n3[: n.shape[-1]] = n[:3]
+    return n3 / np.linalg.norm(n3)
+
+
+def _ray_point(scene: Any, d: np.ndarray) -> np.ndarray:
+    """Surface point along the body-frame ray t * d (bisection on the implicit function)."""
+    shape, size = scene.object.shape, scene.object.size
+    lo, hi = 0.0, 2.0 * float(shapes.bounding_radius(shape, size))
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if float(shapes.implicit(shape, size, mid * d)) < 0:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi) * d
+
+
+def candidate_contacts(scene: Any, grid: int = 3, extent: float = 0.75
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate contact points (C, 3) on the object (body frame) and outward normals (C, 3).
+
+    The first k candidates are the agents' start contacts. Boxes / rectangles: a
+    ``grid`` x ``grid`` (3D) or ``grid + 2`` (2D) grid inside every face, spanning the
+    fraction ``extent`` of each half side; other shapes: points along ``grid**2`` (3D) or ``4 grid``
+    (2D) rays.
+    """
+    shape, size = scene.object.shape, scene.object.size
+    pts = [np.asarray(a.contact, float) for a in scene.agents]
+    fr = np.linspace(-extent, extent, grid) if grid > 1 else np.zeros(1)
+    if shape == "box":
+        h = np.asarray(size["half_extents"], float)
+        for ax in range(3):
+            o1, o2 = [a for a in range(3) if a != ax]
+            for s in (1.0, -1.0):
+                for u in fr:
+                    for v in fr:
+                        p = np.zeros(3)
+                        p[ax], p[o1], p[o2] = s * h[ax], u * h[o1], v * h[o2]
+                        pts.append(p)
+    elif shape == "rectangle":
+        h = np.asarray(size["half_extents"], float)[:2]
+        rc = float(size.get("corner_radius", 0.0))
+        fr2 = np.linspace(-extent, extent, max(grid, 2) + 2)
+        for ax in range(2):
+            o = 1 - ax
+            for s in (1.0, -1.0):
+                for u in fr2:
+                    p = np.zeros(3)
+                    p[ax], p[o] = s * h[ax], u * (h[o] - rc)
+                    pts.append(p)
+    elif scene.dim == 2:
+        for th in np.linspace(0, 2 * np.pi, 4 * grid, endpoint=False):
+            pts.append(_ray_point(scene, np.array([math.cos(th), math.sin(th), 0.0])))
+    else:
+        m = grid * grid
+        for i in range(m):  # Fibonacci sphere
+            z = 1 - 2 * (i + 0.5) / m
+            th = math.pi * (3 - math.sqrt(5)) * i
+            rr = math.sqrt(max(0.0, 1 - z * z))
+            pts.append(_ray_point(scene, np.array([rr * math.cos(th), rr * math.sin(th), z])))
+    k = len(scene.agents)
+    keep = pts[:k] + [p for p in pts[k:] if min(np.linalg.norm(p - q) for q in pts[:k]) > 1e-6]
+    P = np.stack(keep)
+    N = np.stack([_outward(scene, p) for p in P])
+    return P, N
+
+
+def feature_points(scene: Any) -> np.ndarray:
+    """Body-frame points (F, 3) where a convex object first touches a plane (corners of
+    boxes and rectangles, rims of cylinders); smooth shapes return their candidate set."""
+    shape, size = scene.object.shape, scene.object.size
+    if shape == "box":
+        h = np.asarray(size["half_extents"], float)
+        return np.array([[sx * h[0], sy * h[1], sz * h[2]] for sx in (-1, 1) for sy in (-1, 1)
+                         for sz in (-1, 1)])
+    if shape == "rectangle":
+        h = np.asarray(size["half_extents"], float)[:2]
+        rc = float(size.get("corner_radius", 0.0))
+        out = []
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                out.append([sx * (h[0] - rc), sy * h[1], 0.0])
+                if rc > 0:
+                    out.append([sx * h[0], sy * (h[1] - rc), 0.0])
+        return np.asarray(out, float)
+    if shape == "cylinder":
+        r, hl = float(size["radius"]), float(size["half_length"])
+        th = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+        return np.array([[r * math.cos(t), r * math.sin(t), s * hl] for t in th for s in (-1, 1)])
+    return candidate_contacts(scene, 6)[0]
+
+
+def _support_gap(scene: Any, pose: Pose, point: np.ndarray, normal: np.ndarray) -> float:
+    """Distance of the object's lowest point above a plane (point, unit normal); < 0 sinks."""
+    d_body = pose.R().T @ (-normal)
+    sup = float(shapes.support(scene.object.shape, scene.object.size, d_body))
+    return float(normal @ (pose.position - point)) - sup
+
+
+def _box_sdf(h: np.ndarray, p: np.ndarray) -> np.ndarray:
+    q = np.abs(p) - h
+    return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(-1), 0.0)
+
+
+def _obstacle_distance(ob: Any, c: np.ndarray) -> np.ndarray:
+    """Signed distance of world points c (..., 3) to a plane (half-space) or box obstacle."""
+    if ob.shape == "plane":
+        n = np.asarray(ob.normal, float)
+        return (c - np.asarray(ob.point, float)) @ (n / np.linalg.norm(n))
+    R = quat_matrix(ob.quaternion)
+    return _box_sdf(np.asarray(ob.half_extents, float), (c - np.asarray(ob.position)) @ R)
+
+
+def _ws_excess(ws: Any, c: np.ndarray) -> float:
+    if ws is None:
+        return 0.0
+    d = c - np.asarray(ws.center, float)
+    if ws.shape == "sphere":
+        return float(np.linalg.norm(d) - float(ws.radius))
+    return float(np.linalg.norm(np.maximum(np.abs(d) - np.asarray(ws.half_extents, float), 0)))
+
+
+# ----------------------------------------------------------------------------- the planner
+
+
+@dataclass
+class _Eval:
+    ok: bool
+    forces: np.ndarray  # (k, 3) agent forces (zero for released)
+    obstacle_contacts: list  # dicts obstacle, mu, point, normal, force
+    total: float
+    why: str = ""
+
+
+class GlobalPlanner:
+    """A* over (pose, contact set); see the module docstring. Build once per scene/options."""
+
+    def __init__(self, scene: Any, options: GlobalOptions | None = None, seed: int = 0) -> None:
+        self.scene = scene
+        self.seed = int(seed)
+        self.opt = options or GlobalOptions()
+        self.dim = int(scene.dim)
+        self.k = len(scene.agents)
+        self.obj = _obj_dict(scene)
+        self.L = float(shapes.bounding_radius(scene.object.shape, scene.object.size))
+        self.cand, self.cand_n = candidate_contacts(scene, self.opt.grid, self.opt.extent)
+        self.features = feature_points(scene)
+        self.radius = np.array([float(a.radius) for a in scene.agents])
+        self.mu = np.array([float(a.mu) for a in scene.agents])
+        self.f_min = np.array([float(a.f_min) for a in scene.agents])
+        self.margin = (0.05 * float(self.radius.min()) if self.opt.margin is None
+                       else float(self.opt.margin))
+        self.clear = (0.5 * float(self.radius.min()) if self.opt.clearance is None
+                      else float(self.opt.clearance))
+        g = np.asarray(scene.gravity, float)
+        ext = np.asarray(scene.external_wrench, float)
+        self.wrench = np.concatenate([float(scene.object.mass) * g + ext[:3], ext[3:]])
+        self.com_body = np.asarray(scene.object.com, float)
+        self.Kf = float(scene.planner.Kf)
+        self.Krel = float(scene.planner.Krel)
+        self.phase_time = float(scene.planner.phase_time)
+        t = scene.task
+        self.start = Pose(np.asarray(t.start.position, float), _canon(t.start.quaternion))
+        goal = t.goal if t.goal is not None else t.start
+        self.goal = Pose(np.asarray(goal.position, float), _canon(goal.quaternion))
+        self.planes = [o for o in scene.obstacles if o.shape == "plane"]
+        self._cache: dict = {}
+        self._build_moves()
+        self.stats = {"expansions": 0, "generated": 0, "force_solves": 0,
+                      "motion_edges": 0, "relocation_edges": 0, "pruned": 0}
+
+    # -- lattice --------------------------------------------------------------------
+
+    def _build_moves(self) -> None:
+        o = self.opt
+        dq = quat_mul(self.goal.quaternion, np.array([1, -1, -1, -1.0]) * self.start.quaternion)
+        ang = quat_angle(self.start.quaternion, self.goal.quaternion)
+        if self.dim == 2:
+            axis = np.array([0.0, 0.0, 1.0 if dq[3] * dq[0] >= 0 else -1.0])
+        elif ang > 1e-9:
+            axis = _canon(dq)[1:] / max(np.linalg.norm(_canon(dq)[1:]), 1e-12)
+        else:
+            axis = np.array([0.0, 0.0, 1.0])
+        if o.rot_step is not None:
+            step = float(o.rot_step)
+        elif ang > 1e-9:
+            step = ang / math.ceil(ang / o.max_rot_step - 1e-9)
+        else:
+            step = o.max_rot_step
+        self.rot_axis, self.rot_step = axis, step
+        self.trans_step = self.L if o.trans_step is None else float(o.trans_step)
+        self.moves: list[tuple[str, Any]] = [("rot", +1), ("rot", -1)]
+        disp = self.goal.position - self.start.position
+        if np.linalg.norm(disp) > 1e-9:
+            for ax in range(self.dim):
+                self.moves += [("trans", (ax, +1)), ("trans", (ax, -1))]
+        for i, _ in enumerate(self.planes):
+            self.moves += [("place", i), ("lift", i)]
+
+    def metric(self, a: Pose, b: Pose) -> float:
+        """Motion length |dp| + L * angle (m)."""
+        return float(np.linalg.norm(a.position - b.position)) + self.L * quat_angle(
+            a.quaternion, b.quaternion)
+
+    def heuristic(self, p: Pose) -> float:
+        return self.metric(p, self.goal)
+
+    def _move(self, p: Pose, move: tuple[str, Any]) -> Pose | None:
+        kind, arg = move
+        if kind == "rot":
+            q = quat_mul(quat_axis_angle(self.rot_axis, arg * self.rot_step), p.quaternion)
+            return Pose(p.position.copy(), _canon(q))
+        if kind == "trans":
+            ax, s = arg
+            pos = p.position.copy()
+            pos[ax] += s * self.trans_step
+            return Pose(pos, p.quaternion)
+        pl = self.planes[arg]
+        n = np.asarray(pl.normal, float) / np.linalg.norm(pl.normal)
+        gap = _support_gap(self.scene, p, np.asarray(pl.point, float), n)
+        if kind == "place":
+            if gap <= TOUCH_TOL:
+                return None
+            return Pose(p.position - gap * n, p.quaternion)
+        # lift: back to the start's height above the plane (or one step)
+        if gap > TOUCH_TOL:
+            return None
+        h0 = _support_gap(self.scene, self.start, np.asarray(pl.point, float), n)
+        h = h0 if h0 > 1e-4 else self.trans_step
+        return Pose(p.position + h * n, p.quaternion)
+
+    # -- contacts and states --------------------------------------------------------
+
+    def pseudo_contacts(self, pose: Pose) -> list[dict]:
+        """Obstacle contacts (pseudo-agents) of the object at ``pose``: point, normal (into
+        the object), mu, obstacle name (empty when ``obstacles_as_contacts`` is off)."""
+        if not self.opt.obstacles_as_contacts:
+            return []
+        out = []
+        W = pose.world(self.features)
+        for pl in self.planes:
+            n = np.asarray(pl.normal, float) / np.linalg.norm(pl.normal)
+            d = (W - np.asarray(pl.point, float)) @ n
+            for j in np.nonzero(np.abs(d) <= TOUCH_TOL)[0]:
+                p = W[j] - d[j] * n
+                out.append({"obstacle": str(pl.name), "mu": float(pl.mu), "point": p,
+                            "normal": n.copy()})
+        return out
+
+    def touching(self, pose: Pose) -> bool:
+        for pl in self.planes:
+            n = np.asarray(pl.normal, float) / np.linalg.norm(pl.normal)
+            if _support_gap(self.scene, pose, np.asarray(pl.point, float), n) <= TOUCH_TOL:
+                return True
+        return False
+
+    def object_clear(self, pose: Pose) -> bool:
+        """The object does not sink into any obstacle (planes exactly, boxes by samples)."""
+        for ob in self.scene.obstacles:
+            if ob.shape == "plane":
+                n = np.asarray(ob.normal, float) / np.linalg.norm(ob.normal)
+                if _support_gap(self.scene, pose, np.asarray(ob.point, float), n) < -1e-7:
+                    return False
+            else:
+                pts = pose.world(np.concatenate([self.features, self.cand]))
+                if np.any(_obstacle_distance(ob, pts) < -1e-7):
+                    return False
+        return True
+
+    def agent_world(self, pose: Pose, contacts: tuple) -> tuple[np.ndarray, ...]:
+        """World contact points, inward normals and fingertip centres (k, 3) of a contact set."""
+        idx = np.asarray(contacts, int)
+        R = pose.R()
+        p = pose.world(self.cand[idx])
+        n_out = self.cand_n[idx] @ R.T
+        c = p + self.radius[:, None] * n_out
+        return p, -n_out, c
+
+    def _geometry_ok(self, pose: Pose, centers: np.ndarray, which: np.ndarray) -> str:
+        """'' if the fingertips ``which`` at ``centers`` (k, 3) are fine, else the reason."""
+        sc = self.scene
+        for i in np.nonzero(which)[0]:
+            if _ws_excess(sc.agents[i].workspace, centers[i]) > 1e-9:
+                return f"workspace {sc.agents[i].name}"
+            for ob in sc.obstacles:
+                if float(_obstacle_distance(ob, centers[i][None])[0]) < self.radius[i] - 1e-9:
+                    return f"obstacle {ob.name}"
+        for i in range(self.k):
+            for j in range(i + 1, self.k):
+                gap = np.linalg.norm(centers[i] - centers[j]) - self.radius[i] - self.radius[j]
+                if gap < self.margin:
+                    return "agents"
+        return ""
+
+    def evaluate(self, pose: Pose, contacts: tuple, active: tuple | None = None,
+                 centers: np.ndarray | None = None) -> _Eval:
+        """Geometry and exact equilibrium of a static state (cached)."""
+        act = np.ones(self.k, bool) if active is None else np.asarray(active, bool)
+        key = (pose.key(), tuple(contacts), tuple(act.tolist()),
+               None if centers is None else np.round(centers, 9).tobytes())
+        if key in self._cache:
+            return self._cache[key]
+        p, n, c = self.agent_world(pose, contacts)
+        if centers is not None:
+            c = np.where(act[:, None], c, centers)
+        why = "" if self.object_clear(pose) else "object penetrates an obstacle"
+        why = why or self._geometry_ok(pose, c, np.ones(self.k, bool))
+        k = self.k
+        if why:
+            res = _Eval(False, np.zeros((k, 3)), [], math.inf, why)
+        else:
+            ps = self.pseudo_contacts(pose)
+            ai = np.nonzero(act)[0]
+            P = np.concatenate([p[ai], np.array([q["point"] for q in ps]).reshape(-1, 3)])
+            N = np.concatenate([n[ai], np.array([q["normal"] for q in ps]).reshape(-1, 3)])
+            mu = np.concatenate([self.mu[ai], [q["mu"] for q in ps]])
+            fmin = np.concatenate([self.f_min[ai], np.zeros(len(ps))])
+            com = pose.world(self.com_body)
+            self.stats["force_solves"] += 1
+            r = solve_exact(P, N, mu, self.wrench, com=com, cone="soc", f_min=fmin)
+            F = np.zeros((k, 3))
+            oc = []
+            if r.feasible:
+                F[ai] = r.forces[: len(ai)]
+                for q, f in zip(ps, r.forces[len(ai):], strict=True):
+                    oc.append({**q, "force": np.asarray(f, float)})
+            res = _Eval(bool(r.feasible), F, oc, float(r.total), "" if r.feasible else
+                        "no equilibrium")
+        self._cache[key] = res
+        return res
+
+    # -- edges ----------------------------------------------------------------------
+
+    def motion_edge(self, a: Pose, b: Pose, contacts: tuple) -> list[dict] | None:
+        """Phases of the motion a -> b holding ``contacts``, or None if infeasible."""
+        m = max(1, int(self.opt.edge_phases))
+        out = []
+        for s in range(1, 4 * m + 1):  # dense object-obstacle check
+            pp = interpolate(a, b, s / (4 * m))
+            if not self.object_clear(pp):
+                return None
+            # the object may touch a surface only at the end (placing) or at the start
+            # (lifting): no sliding or rolling on surfaces
+            if s < 4 * m and self.touching(pp):
+                return None
+        for j in range(1, m + 1):
+            pp = interpolate(a, b, j / m)
+            ev = self.evaluate(pp, contacts)
+            if not ev.ok:
+                return None
+            out.append(self._phase(pp, contacts, ev, ["0"] * self.k))
+        return out
+
+    def _phase(self, pose: Pose, contacts: tuple, ev: _Eval, modes: list[str],
+               active: np.ndarray | None = None, centers: np.ndarray | None = None) -> dict:
+        p, n, c = self.agent_world(pose, contacts)
+        act = np.ones(self.k, bool) if active is None else np.asarray(active, bool)
+        if centers is not None:
+            c = np.where(act[:, None], c, centers)
+        p = np.where(act[:, None], p, np.nan)
+        n = np.where(act[:, None], n, np.nan)
+        return {"pose": pose, "modes": list(modes), "in_contact": act.copy(), "point": p,
+                "normal": n, "center": c, "forces": ev.forces.copy(),
+                "obstacle_contacts": ev.obstacle_contacts, "total": ev.total, "ok": ev.ok}
+
+    def transfer_path(self, pose: Pose, i: int, contacts: tuple, new: int) -> list | None:
+        """Fingertip centre waypoints (world) for agent i from its contact to candidate
+        ``new`` (retreat, three transfer points, approach, landing), or None."""
+        r = float(self.radius[i])
+        c0, n0 = self.cand[contacts[i]], self.cand_n[contacts[i]]
+        c1, n1 = self.cand[new], self.cand_n[new]
+        others = [j for j in range(self.k) if j != i]
+        _, _, centers = self.agent_world(pose, contacts)
+        for d in (self.clear, 2 * self.clear, 4 * self.clear):
+            b0, b1 = c0 + (r + d) * n0, c1 + (r + d) * n1
+            q = b0 + np.array([[0.25], [0.5], [0.75]]) * (b1 - b0)
+            dd = 1.5 * d  # push out a bit further: the chords between points sag
+            for _ in range(8):  # push out to the clearance along the sdf gradient
+                s = _sdf_many(self.obj, q)
+                low = s < r + dd - 1e-9
+                if not low.any():
+                    break
+                h = 1e-6
+                grad = np.stack([(_sdf_many(self.obj, q + h * e) - _sdf_many(self.obj, q - h * e))
+                                 / (2 * h) for e in np.eye(3)], axis=-1)
+                if self.dim == 2:
+                    grad[:, 2] = 0.0
+                gn = np.linalg.norm(grad, axis=-1, keepdims=True)
+                grad = np.where(gn > 1e-12, grad / np.maximum(gn, 1e-12), q / np.maximum(
+                    np.linalg.norm(q, axis=-1, keepdims=True), 1e-12))
+                q = q + (low * (r + dd - s + 1e-6))[:, None] * grad
+            body = np.stack([c0 + r * n0, b0, *q, b1, c1 + r * n1])
+            if self._path_ok(pose, i, body, centers[others], others, r):
+                return list(pose.world(body)[1:])
+        return None
+
+    def _path_ok(self, pose: Pose, i: int, body: np.ndarray, oc: np.ndarray,
+                 others: list, r: float) -> bool:
+        """Dense check of the piecewise-linear fingertip path ``body`` (W, 3), body frame."""
+        t = np.linspace(0.0, 1.0, 13)[1:, None, None]
+        samples = (body[:-1][None] + t * (body[1:] - body[:-1])[None]).reshape(-1, 3)
+        samples = samples[:-1]  # the landing point touches the object by construction
+        if np.any(_sdf_many(self.obj, samples) < r - 1e-7):
+            return False
+        W = pose.world(samples)
+        ws = self.scene.agents[i].workspace
+        if ws is not None:
+            d = W - np.asarray(ws.center, float)
+            if ws.shape == "sphere":
+                ex = np.linalg.norm(d, axis=-1) - float(ws.radius)
+            else:
+                ex = np.linalg.norm(np.maximum(np.abs(d) - np.asarray(ws.half_extents), 0), -1)
+            if np.any(ex > 1e-9):
+                return False
+        for ob in self.scene.obstacles:
+            if np.any(_obstacle_distance(ob, W) < r - 1e-9):
+                return False
+        if others:
+            gap = np.linalg.norm(W[:, None] - oc[None], axis=-1) - r - self.radius[others]
+            if np.any(gap < self.margin):
+                return False
+        return True
+
+    def relocation_edges(self, pose: Pose, contacts: tuple) -> list[tuple]:
+        """(new contacts, phases, cost, info) of every feasible single-agent relocation."""
+        out = []
+        if not self.opt.relocation:
+            return out
+        _, _, centers = self.agent_world(pose, contacts)
+        R = pose.R()
+        for i in range(self.k):
+            act = np.ones(self.k, bool)
+            act[i] = False
+            hold = self.evaluate(pose, contacts, tuple(act.tolist()))
+            if not hold.ok:
+                continue
+            ws = self.scene.agents[i].workspace
+            used = {contacts[j] for j in range(self.k) if j != i}
+            for c in range(len(self.cand)):
+                if c == contacts[i] or c in used:
+                    continue
+                new_center = pose.world(self.cand[c]) + self.radius[i] * (R @ self.cand_n[c])
+                if _ws_excess(ws, new_center) > 1e-9:
+                    continue
+                new = tuple(c if j == i else contacts[j] for j in range(self.k))
+                land = self.evaluate(pose, new)
+                if not land.ok:
+                    continue
+                path = self.transfer_path(pose, i, contacts, c)
+                if path is None:
+                    continue
+                phases = []
+                for w in path[:-1]:  # the path check covered the travelling fingertip
+                    cc = centers.copy()
+                    cc[i] = w
+                    modes = ["0"] * self.k
+                    modes[i] = "release"
+                    phases.append(self._phase(pose, contacts, hold, modes, act, cc))
+                modes = ["0"] * self.k
+                modes[i] = "place"
+                phases.append(self._phase(pose, new, land, modes))
+                length = float(sum(np.linalg.norm(np.diff(np.stack(path), axis=0), axis=1)))
+                energy = self.Kf * sum(ph["total"] for ph in phases)
+                cost = self.opt.w_reloc * self.Krel + 0.01 * length + self.opt.w_energy * energy
+                info = {"agent": self.scene.agents[i].name, "agent_index": i,
+                        "from": self.cand[contacts[i]].copy(), "to": self.cand[c].copy(),
+                        "supported_by": sorted({q["obstacle"] for q in hold.obstacle_contacts}),
+                        "path_length": length}
+                out.append((new, phases, cost, info))
+        return out
+
+    # -- search ---------------------------------------------------------------------
+
+    def search(self) -> tuple[list | None, str]:
+        """A*; returns (list of edges (kind, pose, contacts, phases, info), reason)."""
+        t0 = time.perf_counter()
+        o = self.opt
+        start_c = tuple(range(self.k))
+        ev0 = self.evaluate(self.start, start_c)
+        self.phase0 = self._phase(self.start, start_c, ev0, ["0"] * self.k)
+        if not ev0.ok:
+            return None, f"start state infeasible ({ev0.why})"
+        poses = {self.start.key(): self.start}
+        n0 = (self.start.key(), start_c)
+        g = {n0: 0.0}
+        parent: dict = {n0: None}
+        rng = np.random.default_rng(self.seed)  # random tie-breaking: seeds differ
+        heap = [(o.epsilon * self.heuristic(self.start), 0.0, 0, n0)]
+        closed = set()
+        counter = 1
+        goal_key = self.goal.key()
+        snap = max(self.trans_step, self.L * self.rot_step) * 1.001
+        while heap:
+            if time.perf_counter() - t0 > o.time_limit_s:
+                return None, f"time limit {o.time_limit_s} s reached"
+            if self.stats["expansions"] >= o.max_expansions:
+                return None, f"expansion limit {o.max_expansions} reached"
+            _, _, _, node = heapq.heappop(heap)
+            if node in closed:
+                continue
+            closed.add(node)
+            self.stats["expansions"] += 1
+            pk, cs = node
+            pose = poses[pk]
+            if pk == goal_key:
+                edges = []
+                while parent[node] is not None:
+                    prev, edge = parent[node]
+                    edges.append(edge)
+                    node = prev
+                self.stats["search_s"] = time.perf_counter() - t0
+                return edges[::-1], ""
+            succ = []
+            targets = [self._move(pose, mv) for mv in self.moves]
+            if 0 < self.metric(pose, self.goal) <= snap:
+                targets.append(self.goal)
+            for b in targets:
+                if b is None:
+                    continue
+                phases = self.motion_edge(pose, b, cs)
+                if phases is None:
+                    self.stats["pruned"] += 1
+                    continue
+                self.stats["motion_edges"] += 1
+                energy = self.Kf * sum(ph["total"] for ph in phases)
+                cost = self.metric(pose, b) + o.w_energy * energy
+                succ.append(((b.key(), cs), b, cost, ("motion", b, cs, phases, {})))
+            for new, phases, cost, info in self.relocation_edges(pose, cs):
+                self.stats["relocation_edges"] += 1
+                succ.append(((pk, new), pose, cost, ("relocation", pose, new, phases, info)))
+            for nk, b, cost, edge in succ:
+                self.stats["generated"] += 1
+                gn = g[node] + cost
+                if gn < g.get(nk, math.inf) - 1e-12:
+                    g[nk] = gn
+                    poses[nk[0]] = b
+                    parent[nk] = (node, edge)
+                    f = gn + o.epsilon * self.heuristic(b)
+                    heapq.heappush(heap, (round(f, 9), float(rng.random()), counter, nk))
+                    counter += 1
+        self.stats["search_s"] = time.perf_counter() - t0
+        return None, "search space exhausted: no plan on this lattice"
+
+
+# ----------------------------------------------------------------------------- public API
+
+
+def plan(scene: Any, *, seed: int = 0, options: GlobalOptions | None = None,
+         **overrides: Any) -> GlobalPlan:
+    """Plan a manipulation with A*, relocation and pseudo-agents (scene or scene path).
+
+    ``overrides`` are fields of :class:`GlobalOptions`. ``seed`` breaks ties between
+    nodes of equal f at random (same seed, same plan). Returns a :class:`GlobalPlan`;
+    ``feasible`` False with ``reason`` when no plan exists on the lattice within the budget.
+    """
+    if isinstance(scene, str | Path):
+        from jaxdex.scene import load_scene
+
+        scene = load_scene(scene)
+    opt = replace(options or GlobalOptions(), **overrides)
+    t0 = time.perf_counter()
+    gp = GlobalPlanner(scene, opt, seed)
+    edges, reason = gp.search()
+    wall = time.perf_counter() - t0
+    phases = [gp.phase0]
+    subgoals = [{"pose": gp.start, "contacts": tuple(range(gp.k)), "edge": "start",
+                 "phase": 0}]
+    relocations = []
+    for kind, pose, cs, ph, info in edges or []:
+        first = len(phases)
+        phases.extend(ph)
+        subgoals.append({"pose": pose, "contacts": cs, "edge": kind, "phase": len(phases) - 1})
+        if kind == "relocation":
+            relocations.append({**info, "phases": [first, len(phases) - 1],
+                                "object_position": pose.position,
+                                "object_quaternion": pose.quaternion})
+    feasible = edges is not None and all(p["ok"] for p in phases)
+    P = len(phases)
+    stats = dict(gp.stats, wall_s=wall, nodes_cached=len(gp._cache), device="cpu:numpy",
+                 chains=0, steps=0, energy_evaluations=int(gp.stats["force_solves"]),
+                 compile_s=0.0, run_s=wall)
+    energy = gp.Kf * sum(p["total"] for p in phases[1:]) if feasible else math.inf
+    return GlobalPlan(
+        scene=scene,
+        seed=int(seed),
+        feasible=bool(feasible),
+        energy=float(energy),
+        modes=np.array([p["modes"] for p in phases[1:]], dtype=object).reshape(P - 1, gp.k),
+        times=gp.phase_time * np.arange(P, dtype=float),
+        object_position=np.stack([p["pose"].position for p in phases]),
+        object_quaternion=np.stack([p["pose"].quaternion for p in phases]),
+        contact_point=np.stack([p["point"] for p in phases]),
+        normal=np.stack([p["normal"] for p in phases]),
+        tip_center=np.stack([p["center"] for p in phases]),
+        in_contact=np.stack([p["in_contact"] for p in phases]),
+        forces=np.stack([p["forces"] for p in phases]),
+        phase_ok=np.array([p["ok"] for p in phases], bool),
+        obstacle_contacts=[p["obstacle_contacts"] for p in phases],
+        subgoals=subgoals,
+        relocations=relocations,
+        stats=stats,
+        terms={"relocations": len(relocations), "force_exact": float(
+            sum(p["total"] for p in phases[1:])) if feasible else None,
+            "motion_length": float(sum(gp.metric(a["pose"], b["pose"]) for a, b in zip(
+                phases[:-1], phases[1:], strict=True)))},
+        reason=reason,
+        goal_reached=edges is not None,
+        config={"global": {k: getattr(opt, k) for k in opt.__dataclass_fields__},
+                "rot_step": gp.rot_step, "rot_axis": gp.rot_axis.tolist(),
+                "trans_step": gp.trans_step, "candidates": int(len(gp.cand)),
+                "margin": gp.margin, "clearance": gp.clear},
+    )
+
+
+def summary_extra(gplan: GlobalPlan) -> dict:
+    """The summary.json fields of a global plan: subgoals, relocations, search stats."""
+    from jaxdex.planjson import to_jsonable
+
+    return to_jsonable({
+        "planner": "global",
+        "reason": gplan.reason,
+        "subgoals": [{"position": s["pose"].position, "quaternion": s["pose"].quaternion,
+                      "contacts": list(s["contacts"]), "edge": s["edge"], "phase": s["phase"]}
+                     for s in gplan.subgoals],
+        "relocations": gplan.relocations,
+        "search": gplan.stats,
+    })
+
+
+def needs_global(scene: Any) -> bool:
+    """Whether ``jaxdex plan`` should use the global planner for this scene: the goal is
+    far (rotation >= 120 deg or translation > 3 bounding radii) and carrying the start
+    grasp straight to the goal leaves a workspace or hits an obstacle."""
+    t = scene.task
+    if t.goal is None:
+        return False
+    L = float(shapes.bounding_radius(scene.object.shape, scene.object.size))
+    ang = quat_angle(np.asarray(t.start.quaternion), np.asarray(t.goal.quaternion))
+    dist = float(np.linalg.norm(np.asarray(t.goal.position) - np.asarray(t.start.position)))
+    if ang < math.radians(120.0) and dist <= 3 * L:
+        return False
+    gp = GlobalPlanner(scene, GlobalOptions(relocation=False))
+    start_c = tuple(range(gp.k))
+    for s in np.linspace(0.0, 1.0, 17):
+        pose = interpolate(gp.start, gp.goal, float(s))
+        _, _, c = gp.agent_world(pose, start_c)
+        if not gp.object_clear(pose) or gp._geometry_ok(pose, c, np.ones(gp.k, bool)):
+            return True
+    return False
