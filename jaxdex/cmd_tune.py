@@ -47,8 +47,9 @@ def run(args: argparse.Namespace) -> int:
     import jax
 
     from jaxdex.jaxsetup import enable_compilation_cache
+    from jaxdex.sweep import needs_x64
 
-    if sweep.dtype == "float64":
+    if needs_x64(sweep):
         jax.config.update("jax_enable_x64", True)
     enable_compilation_cache()
     out = Path(args.out or f"runs/tune-{sweep.name}")

@@ -8,7 +8,7 @@ Sweep TOML (``configs/sweeps/*.toml``)::
               {toy = "pattern", n = 6, k = 3, symbols = 5}]  # synthetic (tests, smoke)
     seeds = 3                 # 0..2, or a list [0, 5, 9]
     batch = 32                # most cells per compiled batch (the last one is padded)
-    dtype = "float32"
+    dtype = "float32"         # or "float64", or "auto": float64 for 2D scenes, else float32
 
     [base]                    # defaults of every config
     schedule = "default"      # preset name (configs/schedules) or an inline table
@@ -93,6 +93,7 @@ from jaxdex import tables
 from jaxdex.errors import UserError, user_error
 
 ROOT = Path(__file__).resolve().parents[1]
+DTYPES = ("float32", "float64", "auto")  # auto: float64 for 2D scenes (as jaxdex.plan)
 SCENE_DIR = ROOT / "configs" / "scenes"
 SWEEP_DIR = ROOT / "configs" / "sweeps"
 CONFIG_KEYS = ("schedule", "mode", "chains", "n_steps", "chunk", "replicas", "swap_every",
@@ -428,8 +429,8 @@ def parse_sweep(data: Mapping[str, Any], where: str = "<sweep>") -> Sweep:
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise user_error(where, "batch", batch, "an integer >= 1")
     dtype = data.get("dtype", "float32")
-    if dtype not in ("float32", "float64"):
-        raise user_error(where, "dtype", dtype, "'float32' or 'float64'")
+    if dtype not in DTYPES:
+        raise user_error(where, "dtype", dtype, "'float32', 'float64' or 'auto'")
     base = data.get("base", {})
     if not isinstance(base, Mapping):
         raise user_error(where, "base", base, "a table")
@@ -531,15 +532,24 @@ def toy_problem(n: int = 6, k: int = 3, symbols: int = 5, seed: int = 0,
 
     target = np.random.default_rng(seed).integers(0, symbols, size=(n, k)).astype(np.int32)
     fn = Partial(_toy_energy, jnp.asarray(target), jnp.ones((), jnp.dtype(dtype)))
-    return SweepProblem(anneal.Problem(fn, n, k, symbols, None), 0.5, ("toy", n, k, symbols))
+    return SweepProblem(anneal.Problem(fn, n, k, symbols, None), 0.5, ("toy", n, k, symbols),
+                        str(jnp.dtype(dtype)))
 
 
 class SweepProblem(NamedTuple):
-    """What a batch needs from a scene: the engine Problem and the feasibility bound."""
+    """What a batch needs from a scene: the engine Problem, the feasibility bound and the
+    float dtype of its energy."""
 
     problem: Any  # kernels.anneal.Problem
     threshold: float
     static_key: Any  # hashable: identifies the energy's static part
+    dtype: str = "float32"
+
+
+def needs_x64(sweep: Sweep) -> bool:
+    """Whether the sweep needs ``jax_enable_x64`` (float64, or auto with a 2D scene)."""
+    return sweep.dtype == "float64" or sweep.dtype == "auto" and any(
+        s.toy is None and int(_load_scene_entry(s).dim) == 2 for s in sweep.scenes)
 
 
 def _load_scene_entry(entry: SceneEntry) -> Any:
@@ -554,17 +564,25 @@ def _load_scene_entry(entry: SceneEntry) -> Any:
 
 def build_sweep_problem(entry: SceneEntry, dtype: str = "float32",
                         options: Mapping[str, Any] | None = None) -> SweepProblem:
-    """The energy of a scene entry (jaxdex.problem + kernels.energy, or the toy)."""
+    """The energy of a scene entry (jaxdex.problem + kernels.energy, or the toy).
+
+    ``dtype`` "auto": float64 for 2D scenes when x64 is enabled, else float32.
+    """
+    import jax
     import jax.numpy as jnp
 
     from jaxdex.kernels import anneal
 
     if entry.toy is not None:
-        return toy_problem(**{k: v for k, v in entry.toy.items() if k != "toy"}, dtype=dtype)
+        return toy_problem(**{k: v for k, v in entry.toy.items() if k != "toy"},
+                           dtype="float32" if dtype == "auto" else dtype)
     from jaxdex.kernels import energy as ken
     from jaxdex.problem import build_problem
 
     scene = _load_scene_entry(entry)
+    if dtype == "auto":
+        x64 = bool(jax.config.read("jax_enable_x64"))
+        dtype = "float64" if int(scene.dim) == 2 and x64 else "float32"
     pr = build_problem(scene, dtype=jnp.dtype(dtype), **dict(options or {}))
     st, arr = pr.static, pr.arrays
     w = arr.weights
@@ -573,7 +591,7 @@ def build_sweep_problem(entry: SceneEntry, dtype: str = "float32",
     thr = min(active) if active else math.inf
     fn = ken.make_energy_fn(st, arr)
     prob = anneal.Problem(fn, st.n, st.k, st.n_symbols, ken.empty_cache(st, arr))
-    return SweepProblem(prob, thr, ("scene", st))
+    return SweepProblem(prob, thr, ("scene", st), str(jnp.dtype(dtype)))
 
 
 # --------------------------------------------------------------------------- batches
@@ -812,7 +830,7 @@ def run_batch(batch: Batch, sweep: Sweep, sp: SweepProblem, *, shard: bool = Fal
     pad = batch.size - len(cells)
     run_cells = cells + [cells[-1]] * pad
     B = len(run_cells)
-    dtype = jnp.dtype(sweep.dtype)
+    dtype = jnp.dtype(sp.dtype)
     settings = [sweep.config(c.config_id).settings for c in run_cells]
     members = schedules_of(sweep, batch.scene)
     params = _stack([anneal.AnnealParams(cell_schedule(sweep, batch.scene, c.config_id,

@@ -278,3 +278,15 @@ def test_schedule_kinds_share_one_program_and_equal_the_engine(tmp_path):
     last = {c: tr["temperature"][(tr["config_id"] == c) & (tr["seed"] == 0)][-1]
             for c in ("geo", "lin", "adaptive")}
     assert len({round(float(v), 9) for v in last.values()}) == 3
+
+
+def test_auto_dtype_is_float64_for_2d_scenes_only():
+    s = _parse('dtype = "auto"\nscenes = ["planar_disk_2f", {toy = "pattern"}]\n'
+               '[base]\nn_steps = 10')
+    assert sw.needs_x64(s) and not sw.needs_x64(_parse(
+        'dtype = "auto"\nscenes = ["sphere_3f_roll"]\n[base]\nn_steps = 10'))
+    disk = sw.build_sweep_problem(s.scenes[0], "auto")  # the suite runs with x64 on
+    assert disk.dtype == "float64" and disk.problem.k == 2
+    assert sw.build_sweep_problem(s.scenes[1], "auto").dtype == "float32"
+    with pytest.raises(UserError, match="auto"):
+        _parse('dtype = "half"\nscenes = ["planar_disk_2f"]\n[base]\nn_steps = 10')
