@@ -758,6 +758,12 @@ def _check_geometry(V: _V, s: Scene) -> None:
     for i, a in enumerate(s.agents):
         c = centers[i]
         if a.workspace is not None and not a.workspace.contains(c):
+            if "workspace" not in src_agents[i]:  # robots: shell derived from the robot
+                raise V.err(f"agents[{i}].robot", a.robot,
+                            "a robot whose reachable shell (centre "
+                            f"{np.round(a.workspace.center, 4).tolist()}, radii "
+                            f"{a.workspace.inner_radius:.4g}..{a.workspace.radius:.4g}) "
+                            f"contains the initial fingertip centre {np.round(c, 6).tolist()}")
             raise V.err(f"agents[{i}].workspace", src_agents[i]["workspace"],
                         "a region containing the initial fingertip centre "
                         f"{np.round(c[:s.dim], 6).tolist()}")
