@@ -73,7 +73,7 @@ class Plan:
     goal_reached: bool = True
     exact_status: tuple = ()
     relaxed_forces: np.ndarray | None = None
-    eta: np.ndarray | None = None
+    uv: np.ndarray | None = None
     face: np.ndarray | None = None
     config: dict = field(default_factory=dict)
 
@@ -349,7 +349,7 @@ def plan(
         goal_reached=goal_ok,
         exact_status=status,
         relaxed_forces=np.asarray(bd["forces"], np.float64),
-        eta=np.asarray(bd["etas"], np.float64),
+        uv=np.asarray(bd["uv"], np.float64),
         face=np.asarray(arr.face),
         config=config,
     )

@@ -14,14 +14,21 @@ The object path: phase j (0..n) ends at fraction j/n of the way from ``task.star
 ``task.goal`` (position lerp, quaternion slerp); for grasp adjustment (no goal pose) the
 object stays at the start pose. Phase 0 is the start state.
 
-Workspaces: ``ws_kind`` 0 = none, 1 = sphere, 2 = box (axis-aligned in the world).
+Workspaces: ``ws_kind`` 0 = none, 1 = sphere, 2 = box (axis-aligned in the world),
+3 = spherical shell (``ws_rmin`` <= |c - ws_center| <= ``ws_radius``, e.g. the reach of a
+robot arm; from a workspace spec of shape "shell" with ``inner_radius``).
+
+Released agents and pseudo-agents (for the global planner): ``active`` (n+1, k) marks
+which agents touch the object at each phase end (default all); ``pseudo_*`` are obstacle
+contacts on the object that take part in every force solve (default none: one padding
+entry with ``pseudo_on = 0``). Build them with :func:`with_contacts`.
 Obstacles: planes (point, normal pointing into free space) and boxes (pose, half extents);
 empty obstacle lists are padded to one harmless entry with ``*_on = 0`` so shapes stay fixed.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
 
 import jax
@@ -68,6 +75,7 @@ class ProblemArrays(NamedTuple):
     ws_center: Any  # (k, 3)
     ws_radius: Any  # (k,)
     ws_half: Any  # (k, 3)
+    ws_rmin: Any  # (k,) inner radius of a shell workspace (0 otherwise)
     plane_point: Any  # (P, 3)
     plane_normal: Any  # (P, 3) unit, pointing into free space
     plane_on: Any  # (P,) 1.0 for a real plane, 0.0 for padding
@@ -75,6 +83,12 @@ class ProblemArrays(NamedTuple):
     box_quat: Any  # (B, 4)
     box_half: Any  # (B, 3)
     box_on: Any  # (B,)
+    active: Any  # (n+1, k) 1.0 = agent in contact at that phase end, 0.0 = released
+    pseudo_point: Any  # (n+1, Q, 3) world obstacle contacts on the object (pseudo-agents)
+    pseudo_normal: Any  # (n+1, Q, 3) world normals into the object
+    pseudo_mu: Any  # (Q,) their friction coefficients
+    pseudo_slip: Any  # (n+1, Q, 3) slip directions (0 = not sliding)
+    pseudo_on: Any  # (n+1, Q) 1.0 where the contact exists, 0.0 = padding
     goal_contacts: Any  # (k, 3) body frame (zeros when none)
     has_goal: Any  # () 1.0 when the task has goal contacts
     weights: Weights
@@ -100,6 +114,7 @@ class ProblemStatic:
     n_planes: int
     n_boxes: int
     symbols: tuple[str, ...]
+    n_pseudo: int = 0  # Q pseudo-agent contacts in the force solves (0: arrays are padding)
 
 
 @dataclass(frozen=True)
@@ -130,10 +145,15 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
-def object_path(scene: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Object pose at the n+1 phase ends: positions (n+1, 3), quaternions (n+1, 4)."""
-    start = scene.task.start
-    goal = scene.task.goal if scene.task.goal is not None else start
+def object_path(
+    scene: Any, n: int, start: Any = None, goal: Any = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Object pose at the n+1 phase ends: positions (n+1, 3), quaternions (n+1, 4).
+
+    ``start`` / ``goal`` (objects with .position, .quaternion) override the task's."""
+    start = scene.task.start if start is None else start
+    if goal is None:
+        goal = scene.task.goal if scene.task.goal is not None else start
     t = np.linspace(0.0, 1.0, n + 1)
     p0 = np.asarray(start.position, np.float64)
     p1 = np.asarray(goal.position, np.float64)
@@ -166,13 +186,21 @@ def build_problem(
     weights: dict[str, float] | None = None,
     force_params: RelaxedParams | None = None,
     substeps: int | None = None,
+    start: Any = None,
+    goal: Any = None,
+    mu_margin: float = 1.0,
 ) -> Problem:
     """Compile a Scene for the energy kernels (see module docstring).
 
     ``weights`` overrides entries of the scene's planner weights (Kc, Ke, Kf, Kg, Kw, Kgoal,
     Krel). ``margin`` (agent-agent clearance) defaults to 5 % of the smallest fingertip
     radius; ``goal_tol`` to 10 % of the object's bounding radius. ``substeps`` overrides the
-    scene's RK4 substeps per phase.
+    scene's RK4 substeps per phase (ignored on flat faces, where the motion is exact).
+    ``start`` / ``goal`` (Pose-like) override the task's object path (a local plan between
+    two subgoals of the global planner; same static part, so compiled kernels are shared).
+    ``mu_margin`` in (0, 1] scales the agents' friction coefficients used by the energy
+    (planning with a friction margin keeps planned forces off the cone edge; the exact
+    check uses the scene's mu).
     """
     dim = int(scene.dim)
     ps = scene.planner
@@ -190,13 +218,14 @@ def build_problem(
     eta0 = np.stack(etas)
     twists = np.asarray(montana.symbol_twists(dim, float(ps.v_max), float(ps.w_max)))
     sliding = (np.abs(twists[:, :2]).sum(1) > 0) & (np.abs(twists[:, 2:]).sum(1) == 0)
-    pos, quat = object_path(scene, n)
+    pos, quat = object_path(scene, n, start, goal)
     times = float(ps.phase_time) * np.arange(n + 1)
 
     ws_kind = np.zeros(k, np.int32)
     ws_center = np.zeros((k, 3))
     ws_radius = np.zeros(k)
     ws_half = np.zeros((k, 3))
+    ws_rmin = np.zeros(k)
     for i, a in enumerate(scene.agents):
         w = a.workspace
         if w is None:
@@ -205,6 +234,10 @@ def build_problem(
         if w.shape == "sphere":
             ws_kind[i] = 1
             ws_radius[i] = float(w.radius)
+        elif w.shape == "shell":
+            ws_kind[i] = 3
+            ws_radius[i] = float(w.radius)
+            ws_rmin[i] = float(getattr(w, "inner_radius", 0.0) or 0.0)
         else:
             ws_kind[i] = 2
             ws_half[i] = np.asarray(w.half_extents, np.float64)
@@ -260,7 +293,7 @@ def build_problem(
         twists=twists,
         sliding=sliding.astype(np.float64),
         radius=radii,
-        mu=np.asarray([float(a.mu) for a in scene.agents]),
+        mu=float(mu_margin) * np.asarray([float(a.mu) for a in scene.agents]),
         f_min=np.asarray([float(a.f_min) for a in scene.agents]),
         com=np.asarray(scene.object.com, np.float64),
         mass=float(scene.object.mass),
@@ -270,6 +303,7 @@ def build_problem(
         ws_center=ws_center,
         ws_radius=ws_radius,
         ws_half=ws_half,
+        ws_rmin=ws_rmin,
         plane_point=plane_point,
         plane_normal=plane_normal,
         plane_on=plane_on,
@@ -277,6 +311,12 @@ def build_problem(
         box_quat=box_quat,
         box_half=box_half,
         box_on=box_on,
+        active=np.ones((n + 1, k)),
+        pseudo_point=np.zeros((n + 1, 1, 3)),
+        pseudo_normal=np.tile([0.0, 0.0, 1.0], (n + 1, 1, 1)),
+        pseudo_mu=np.zeros(1),
+        pseudo_slip=np.zeros((n + 1, 1, 3)),
+        pseudo_on=np.zeros((n + 1, 1)),
         goal_contacts=goal_contacts,
         has_goal=has_goal,
         weights=Weights(**wdict),
@@ -306,4 +346,49 @@ def build_problem(
         arrays=arrays,
         agent_names=tuple(a.name for a in scene.agents),
         task=str(scene.task.kind),
+    )
+
+
+def with_contacts(
+    problem: Problem,
+    *,
+    active: np.ndarray | None = None,
+    pseudo_point: np.ndarray | None = None,
+    pseudo_normal: np.ndarray | None = None,
+    pseudo_mu: np.ndarray | None = None,
+    pseudo_slip: np.ndarray | None = None,
+    pseudo_on: np.ndarray | None = None,
+) -> Problem:
+    """The problem with released agents and/or pseudo-agent (obstacle) contacts.
+
+    active (n+1, k) (1 = in contact); pseudo_point / pseudo_normal (n+1, Q, 3) world
+    (normals into the object), pseudo_mu (Q,), pseudo_slip (n+1, Q, 3) (default zero),
+    pseudo_on (n+1, Q) (default ones: every contact present at every phase end).
+    The pseudo-contact count Q is part of the array shapes: problems with equal Q share
+    compiled kernels.
+    """
+    arr = problem.arrays
+    dt = arr.eta0.dtype
+    new: dict[str, Any] = {}
+    if active is not None:
+        new["active"] = jnp.asarray(active, dt)
+    if pseudo_point is not None:
+        pp = np.asarray(pseudo_point, np.float64)
+        n1, q = pp.shape[0], pp.shape[1]
+        new["pseudo_point"] = jnp.asarray(pp, dt)
+        new["pseudo_normal"] = jnp.asarray(pseudo_normal, dt)
+        new["pseudo_mu"] = jnp.asarray(np.broadcast_to(pseudo_mu, (q,)), dt)
+        slip = np.zeros((n1, q, 3)) if pseudo_slip is None else pseudo_slip
+        new["pseudo_slip"] = jnp.asarray(slip, dt)
+        on = np.ones((n1, q)) if pseudo_on is None else pseudo_on
+        new["pseudo_on"] = jnp.asarray(on, dt)
+    static = problem.static
+    if pseudo_point is not None:
+        static = replace(static, n_pseudo=int(np.asarray(pseudo_point).shape[1]))
+    return Problem(
+        scene=problem.scene,
+        static=static,
+        arrays=arr._replace(**new),
+        agent_names=problem.agent_names,
+        task=problem.task,
     )

@@ -83,14 +83,14 @@ def _box_sdf(p: Array, h: Array) -> Array:
 
 
 class AgentData(NamedTuple):
-    """Per-agent quantities over the phase ends 0..n; shapes for one agent."""
+    """Per-agent quantities over the phase ends 0..n; shapes for one agent (d = chart
+    dimension of the object: 2 in 3D, 1 in 2D)."""
 
-    etas: Array  # (n+1, E)
+    uv: Array  # (n+1, d) object chart coordinates of the contact
     valid: Array  # (n+1,) bool, sticky
     point: Array  # (n+1, 3) world contact point
     normal: Array  # (n+1, 3) world normal into the object
     tip_center: Array  # (n+1, 3)
-    tip_quat: Array  # (n+1, 4)
     slip: Array  # (n+1, 3) world slip direction (0 unless the phase ending here slides)
     ws: Array  # (n+1,) workspace violation distance (m, >= 0)
     obst: Array  # (n+1,) smallest obstacle clearance of the fingertip (m, < 0 penetrates)
@@ -100,75 +100,91 @@ class EnergyCache(NamedTuple):
     """Per-chain aux: the agent data of the state it was computed for, and its forces."""
 
     V: Array  # (n, k) int32; -1 = cold
-    etas: Array  # (n+1, k, E)
+    uv: Array  # (n+1, k, d)
     valid: Array  # (n+1, k)
     point: Array  # (n+1, k, 3)
     normal: Array  # (n+1, k, 3)
     tip_center: Array  # (n+1, k, 3)
-    tip_quat: Array  # (n+1, k, 4)
     slip: Array  # (n+1, k, 3)
     ws: Array  # (n+1, k)
     obst: Array  # (n+1, k)
-    forces: Array  # (n, k, 3) relaxed forces of phases 1..n
-    dual: Array  # (n, k, 3) force-solver dual (warm start)
+    forces: Array  # (n, k+Q, 3) relaxed forces of phases 1..n (agents, then pseudo-agents)
+    dual: Array  # (n, k+Q, 3) force-solver dual (warm start)
 
 
-def _slip_world(static: Any, arr: Any, face: Array, eta: Array, twist: Array, R: Array) -> Array:
+def _uv_slice(static: Any) -> slice:
+    """Object chart coordinates inside eta: (u_o, v_o) in 3D, s_o in 2D."""
+    return slice(2, 4) if static.dim == 3 else slice(1, 2)
+
+
+def _agent_twists(arr: Any, a: Array, v: Array, speed: Array | None) -> Array:
+    """Twists (n, 4) of agent a under symbols v (n,): scaled by speed (n,), zero while the
+    agent is released (arr.active of the phase end is 0)."""
+    tw = arr.twists[v]
+    if speed is not None:
+        tw = tw * speed[:, None]
+    return tw * arr.active[1:, a, None]
+
+
+def _slip_world(static: Any, frame: Array, twist: Array, R: Array) -> Array:
     """World unit slip direction of the OBJECT relative to the fingertip at the contact.
 
-    The fingertip slides over the object with contact-frame velocity (vx, vy); kinetic
-    friction on the object points along the fingertip's motion, i.e. against the object's
-    slip relative to the tip (``solve_relaxed`` convention: f = lambda (n - mu s)).
+    The fingertip slides over the object with contact-frame velocity (vx, vy) (montana's
+    twists are in the object's contact frame (x_o, y_o, n_o)); kinetic friction on the
+    object points along the fingertip's motion, i.e. against the object's slip relative to
+    the tip (``solve_relaxed`` convention: f = lambda (n - mu s)).
     """
-    s = -(R @ _slip_body(static, arr, face, eta, twist))
+    if static.dim == 3:
+        body = frame[:, 0] * twist[0] + frame[:, 1] * twist[1]
+    else:
+        body = frame[:, 0] * twist[0]
+    s = -(R @ body)
     ns = jnp.linalg.norm(s)
     return jnp.where(ns > 0, s / jnp.where(ns > 0, ns, 1.0), 0.0)
 
 
-def _slip_body(static: Any, arr: Any, face: Array, eta: Array, twist: Array) -> Array:
-    """Body-frame velocity of the fingertip relative to the object at the contact.
-
-    montana's twists are in the object's contact frame (x_o, y_o, n_o) at alpha_o.
-    """
-    if static.dim == 3:
-        g = surfaces.geometry(arr.obj, face, eta[2:4])
-        return g.frame[:, 0] * twist[0] + g.frame[:, 1] * twist[1]
-    g = surfaces.geometry(arr.obj, face, eta[1:2])
-    return g.frame[:, 0] * twist[0]
-
-
-def agent_data(static: Any, arr: Any, a: Array, v: Array) -> AgentData:
-    """Roll out agent a under its symbol column v (n,) and derive its world quantities."""
-    tip = _tip(arr, a)
+def _rollout(static: Any, arr: Any, a: Array, tw: Array, with_rotation: bool) -> Any:
+    """Object-side rollout of agent a under twists tw (n, 4) (montana.rollout_object)."""
     face = arr.face[a]
-    etas, valid = montana.rollout(
-        arr.obj,
-        tip,
-        face[None],
-        arr.eta0[a][None],
-        v[:, None],
-        arr.twists,
-        arr.duration,
-        static.substeps,
+    R0 = None
+    if with_rotation:
+        R0, _ = montana.relative_pose(arr.obj, _tip(arr, a), face, arr.eta0[a])
+    return montana.rollout_object(
+        arr.obj, face, arr.eta0[a][_uv_slice(static)], tw, 1.0 / arr.radius[a],
+        arr.duration, static.substeps, R0=R0,
     )
-    etas, valid = etas[:, 0], valid[:, 0]
-    valid = jnp.cumprod(valid.astype(jnp.int32)).astype(bool)
-    cw = jax.vmap(lambda e, p, q: montana.contact_world(arr.obj, tip, face, e, p, q))(
-        etas, arr.obj_pos, arr.obj_quat
-    )
-    Rs = jax.vmap(quat_to_mat)(arr.obj_quat)
-    sym = jnp.concatenate([jnp.zeros((1,), v.dtype), v])  # symbol of the phase ending at j
-    tw = arr.twists[sym]
+
+
+def agent_data(
+    static: Any, arr: Any, a: Array, v: Array, speed: Array | None = None
+) -> AgentData:
+    """Roll out agent a under its symbol column v (n,) and derive its world quantities.
+
+    Fingertips are spheres (disks in 2D), so the contact on the object evolves without the
+    fingertip coordinates (montana.rollout_object). ``speed`` (n,) scales the twists.
+    """
+    face = arr.face[a]
+    tw = _agent_twists(arr, a, v, speed)
+    uvs, valid, _ = _rollout(static, arr, a, tw, False)
+    geo = jax.vmap(lambda u: surfaces.geometry(arr.obj, face, u))(uvs)
+    Rs = jax.vmap(quat_to_mat)(arr.obj_quat)  # (n+1, 3, 3)
+    point = arr.obj_pos + jnp.einsum("jab,jb->ja", Rs, geo.p)
+    n_out = jnp.einsum("jab,jb->ja", Rs, geo.frame[:, :, 2])
+    c = point + arr.radius[a] * n_out
+    tw0 = jnp.concatenate([jnp.zeros((1, 4), tw.dtype), tw])  # twist of the phase ending at j
+    sym = jnp.concatenate([jnp.zeros((1,), v.dtype), v])
     slide = arr.sliding[sym] * jnp.concatenate([jnp.zeros((1,)), jnp.ones(v.shape)])
-    slip = jax.vmap(lambda e, t, R: _slip_world(static, arr, face, e, t, R))(etas, tw, Rs)
+    slip = jax.vmap(lambda F, t, R: _slip_world(static, F, t, R))(geo.frame, tw0, Rs)
     slip = slip * slide[:, None].astype(slip.dtype)
-    c = cw.tip_center
-    # workspace violation distance
+    # workspace violation distance (sphere, box, shell)
     kind = arr.ws_kind[a]
     dc = c - arr.ws_center[a]
-    d_sphere = jnp.maximum(jnp.linalg.norm(dc, axis=-1) - arr.ws_radius[a], 0.0)
+    dist = jnp.linalg.norm(dc, axis=-1)
+    d_sphere = jnp.maximum(dist - arr.ws_radius[a], 0.0)
     d_box = jnp.linalg.norm(jnp.maximum(jnp.abs(dc) - arr.ws_half[a], 0.0), axis=-1)
-    ws = jnp.where(kind == 1, d_sphere, jnp.where(kind == 2, d_box, 0.0))
+    d_shell = d_sphere + jnp.maximum(arr.ws_rmin[a] - dist, 0.0)
+    ws = jnp.where(kind == 1, d_sphere, jnp.where(kind == 2, d_box,
+                                                 jnp.where(kind == 3, d_shell, 0.0)))
     # obstacle clearance of the fingertip sphere
     r = arr.radius[a]
     big = jnp.asarray(1e3, c.dtype)
@@ -180,71 +196,96 @@ def agent_data(static: Any, arr: Any, a: Array, v: Array) -> AgentData:
     local = jnp.einsum("bed,jbe->jbd", Rb, c[:, None, :] - arr.box_pos[None])
     dbx = jnp.where(arr.box_on > 0, _box_sdf(local, arr.box_half[None]) - r, big)
     obst = jnp.minimum(jnp.min(dpl, axis=-1), jnp.min(dbx, axis=-1))
-    return AgentData(etas, valid, cw.point, cw.normal, c, cw.tip_quat, slip, ws, obst)
+    # a released agent has no collision or workspace terms
+    on = arr.active[:, a] > 0
+    ws = jnp.where(on, ws, 0.0)
+    obst = jnp.where(on, obst, big)
+    return AgentData(uvs, valid, point, -n_out, c, slip, ws, obst)
+
+
+def tip_quaternions(static: Any, arr: Any, V: Array, speed: Array | None = None) -> Array:
+    """World fingertip orientations (n+1, k, 4) [w, x, y, z] (rolling carries the tip)."""
+
+    def one(a: Array, v: Array, sp: Array | None) -> Array:
+        _, _, Rr = _rollout(static, arr, a, _agent_twists(arr, a, v, sp), True)
+        Ro = jax.vmap(quat_to_mat)(arr.obj_quat)
+        return jax.vmap(lambda A, B: montana.mat_to_quat(A @ B))(Ro, Rr)
+
+    sp = None if speed is None else speed.T
+    return jax.vmap(one, in_axes=(0, 1, None if sp is None else 0), out_axes=1)(
+        jnp.arange(static.k), V, sp
+    )
 
 
 def empty_cache(static: Any, arr: Any) -> EnergyCache:
     """A cold cache (V = -1) for one chain; the first energy_cached call fills it."""
-    n, k, E = static.n, static.k, static.eta_size
+    n, k = static.n, static.k
+    d = 2 if static.dim == 3 else 1
+    q = k + static.n_pseudo
     dt = arr.eta0.dtype
     z3 = jnp.zeros((n + 1, k, 3), dt)
     return EnergyCache(
         V=jnp.full((n, k), -1, jnp.int32),
-        etas=jnp.zeros((n + 1, k, E), dt),
+        uv=jnp.zeros((n + 1, k, d), dt),
         valid=jnp.zeros((n + 1, k), bool),
         point=z3,
         normal=z3,
         tip_center=z3,
-        tip_quat=jnp.zeros((n + 1, k, 4), dt),
         slip=z3,
         ws=jnp.zeros((n + 1, k), dt),
         obst=jnp.zeros((n + 1, k), dt),
-        forces=jnp.zeros((n, k, 3), dt),
-        dual=jnp.zeros((n, k, 3), dt),
+        forces=jnp.zeros((n, q, 3), dt),
+        dual=jnp.zeros((n, q, 3), dt),
     )
 
 
 def _set_agent(cache: EnergyCache, a: Array, d: AgentData) -> EnergyCache:
-    return cache._replace(
-        etas=cache.etas.at[:, a].set(d.etas),
-        valid=cache.valid.at[:, a].set(d.valid),
-        point=cache.point.at[:, a].set(d.point),
-        normal=cache.normal.at[:, a].set(d.normal),
-        tip_center=cache.tip_center.at[:, a].set(d.tip_center),
-        tip_quat=cache.tip_quat.at[:, a].set(d.tip_quat),
-        slip=cache.slip.at[:, a].set(d.slip),
-        ws=cache.ws.at[:, a].set(d.ws),
-        obst=cache.obst.at[:, a].set(d.obst),
-    )
+    return cache._replace(**{f: getattr(cache, f).at[:, a].set(getattr(d, f))
+                             for f in AgentData._fields})
 
 
-def full_cache(static: Any, arr: Any, V: Array) -> EnergyCache:
-    """All agents rolled out (vmap over agents); forces left zero."""
-    d = jax.vmap(lambda a, v: agent_data(static, arr, a, v), in_axes=(0, 1), out_axes=1)(
-        jnp.arange(static.k), V
-    )
+def full_cache(static: Any, arr: Any, V: Array, speed: Array | None = None) -> EnergyCache:
+    """All agents rolled out (vmap over agents); forces left zero. speed (n, k) or None."""
+    sp = None if speed is None else speed.T
+    d = jax.vmap(
+        lambda a, v, s: agent_data(static, arr, a, v, s),
+        in_axes=(0, 1, None if sp is None else 0), out_axes=1,
+    )(jnp.arange(static.k), V, sp)
     c = empty_cache(static, arr)
     return c._replace(V=V.astype(jnp.int32), **d._asdict())
 
 
 def force_inputs(
-    arr: Any, point: Array, normal: Array, slip: Array, obj_pos: Array, obj_quat: Array
+    static: Any, arr: Any, point: Array, normal: Array, slip: Array, sel: slice
 ) -> dict[str, Array]:
-    """Inputs of solve_relaxed for m phases: point/normal/slip (m, k, 3), pose (m, 3/4)."""
+    """Inputs of solve_relaxed for the phase ends ``sel`` (m of them): the agents'
+    point/normal/slip (m, k, 3), then (when ``static.n_pseudo`` > 0) the pseudo-agent
+    (obstacle) contacts of those phases; released agents and absent pseudo-contacts are
+    inactive."""
     m, k = point.shape[0], point.shape[1]
+    obj_pos, obj_quat = arr.obj_pos[sel], arr.obj_quat[sel]
     Rs = jax.vmap(quat_to_mat)(obj_quat)
     com = obj_pos + jnp.einsum("jab,b->ja", Rs, arr.com)
     wf = arr.mass * arr.gravity + arr.ext_wrench[:3]
     wrench = jnp.broadcast_to(jnp.concatenate([wf, arr.ext_wrench[3:]]), (m, 6))
+    if static.n_pseudo == 0:
+        return dict(
+            points=point, normals=normal, mu=jnp.broadcast_to(arr.mu, (m, k)),
+            wrench=wrench, com=com, f_min=jnp.broadcast_to(arr.f_min, (m, k)), slip=slip,
+            active=arr.active[sel] > 0,
+        )
+    q = arr.pseudo_mu.shape[0]
     return dict(
-        points=point,
-        normals=normal,
-        mu=jnp.broadcast_to(arr.mu, (m, k)),
+        points=jnp.concatenate([point, arr.pseudo_point[sel]], axis=1),
+        normals=jnp.concatenate([normal, arr.pseudo_normal[sel]], axis=1),
+        mu=jnp.concatenate([jnp.broadcast_to(arr.mu, (m, k)),
+                            jnp.broadcast_to(arr.pseudo_mu, (m, q))], axis=1),
         wrench=wrench,
         com=com,
-        f_min=jnp.broadcast_to(arr.f_min, (m, k)),
-        slip=slip,
-        active=jnp.ones((m, k), bool),
+        f_min=jnp.concatenate([jnp.broadcast_to(arr.f_min, (m, k)),
+                               jnp.zeros((m, q), point.dtype)], axis=1),
+        slip=jnp.concatenate([slip, arr.pseudo_slip[sel]], axis=1),
+        active=jnp.concatenate([arr.active[sel] > 0, arr.pseudo_on[sel] > 0], axis=1),
     )
 
 
@@ -254,17 +295,16 @@ def solve_phases(
     point: Array,
     normal: Array,
     slip: Array,
-    obj_pos: Array,
-    obj_quat: Array,
+    sel: slice,
     iters: int,
     init: Any = None,
     smooth: bool = False,
     method: str | None = None,
 ) -> Any:
-    """Relaxed force solve of m phases (leading axis m); returns kforce.RelaxedResult.
-
-    ``method``: the solver's method (None = its default)."""
-    fi = force_inputs(arr, point, normal, slip, obj_pos, obj_quat)
+    """Relaxed force solve of the phase ends ``sel`` (agents' point/normal/slip (m, k, 3)
+    of those phases); returns kforce.RelaxedResult over k + Q contacts (agents, then
+    pseudo-agents). ``method``: the solver's method (None = its default)."""
+    fi = force_inputs(static, arr, point, normal, slip, sel)
     return kforce.solve_relaxed(
         fi["points"],
         fi["normals"],
@@ -284,11 +324,14 @@ def solve_phases(
     )
 
 
+PHASES = slice(1, None)
+"""The phase ends 1..n that the energy sums over (phase end 0 is the start state)."""
+
+
 def _solve(static: Any, arr: Any, cache: EnergyCache, iters: int, init: Any) -> Any:
     """Force solve of phases 1..n of a filled cache."""
     return solve_phases(
-        static, arr, cache.point[1:], cache.normal[1:], cache.slip[1:],
-        arr.obj_pos[1:], arr.obj_quat[1:], iters, init,
+        static, arr, cache.point[1:], cache.normal[1:], cache.slip[1:], PHASES, iters, init
     )
 
 
@@ -308,15 +351,20 @@ class Terms(NamedTuple):
     ws_excess: Array  # (n,) sum over agents of the workspace violation / fingertip radius
 
 
-def pair_gap(arr: Any, tip_center: Array) -> Array:
-    """Surface-to-surface fingertip gaps (..., k, k) with +inf on the diagonal (NaN-free
-    gradients: the zero self-distance never enters a square root)."""
+def pair_gap(arr: Any, tip_center: Array, active: Array | None = None) -> Array:
+    """Surface-to-surface fingertip gaps (..., k, k) with +inf on the diagonal and for
+    pairs with a released agent (active (..., k) == 0) (NaN-free gradients: the zero
+    self-distance never enters a square root)."""
     k = arr.radius.shape[0]
     eye = jnp.eye(k, dtype=bool)
     diff = tip_center[..., :, None, :] - tip_center[..., None, :, :]
     sq = jnp.where(eye, 1.0, jnp.sum(diff * diff, axis=-1))
     gap = jnp.sqrt(sq) - arr.radius[:, None] - arr.radius[None, :]
-    return jnp.where(eye, jnp.inf, gap)
+    off = eye
+    if active is not None:
+        on = active > 0
+        off = off | ~(on[..., :, None] & on[..., None, :])
+    return jnp.where(off, jnp.inf, gap)
 
 
 def goal_distance(static: Any, arr: Any, cache: EnergyCache) -> Array:
@@ -328,13 +376,16 @@ def goal_distance(static: Any, arr: Any, cache: EnergyCache) -> Array:
 
 def terms_from(static: Any, arr: Any, V: Array, cache: EnergyCache, fres: Any) -> Terms:
     """Energy terms from a filled cache and the force result of phases 1..n."""
-    pair = jnp.any(pair_gap(arr, cache.tip_center[1:]) < arr.margin, axis=(-1, -2))
+    pair = jnp.any(pair_gap(arr, cache.tip_center[1:], arr.active[1:]) < arr.margin,
+                   axis=(-1, -2))
     obst = jnp.any(cache.obst[1:] < 0.0, axis=-1)
     chart = jnp.any(~cache.valid[1:], axis=-1)
     coll = pair | obst | chart
     equ = ~fres.feasible
-    # forces of phases without equilibrium are meaningless (and may be huge): not counted
-    fmag = jnp.where(fres.feasible, jnp.sum(jnp.linalg.norm(fres.forces, axis=-1), axis=-1), 0.0)
+    # forces of phases without equilibrium are meaningless (and may be huge): not counted;
+    # the force term sums the agents' forces (pseudo-agents' forces come after them)
+    fk = fres.forces[..., : static.k, :]
+    fmag = jnp.where(fres.feasible, jnp.sum(jnp.linalg.norm(fk, axis=-1), axis=-1), 0.0)
     changes = jnp.sum(V[1:] != V[:-1], axis=0)
     ws = jnp.sum(cache.ws[1:] > 0.0, axis=-1)
     dt = arr.eta0.dtype
@@ -401,27 +452,27 @@ def energy_cached(
     return combine(arr, t), new
 
 
-def breakdown(static: Any, arr: Any, V: Array) -> dict[str, Array]:
+def breakdown(static: Any, arr: Any, V: Array, speed: Array | None = None) -> dict[str, Array]:
     """Per-phase report over phase ends 0..n (phase 0 = start state, solved without slip).
 
     Returns a dict of arrays: energy (), collision, agent_pair, obstacle, chart,
-    equilibrium (n+1,) bool; residual, rel_residual, force (n+1,); workspace (n+1,) count;
-    forces (n+1, k, 3); ws_violation, obstacle_gap (n+1, k); min_pair_gap (n+1,);
-    changes (k,); goal (k,) distances; and the rollout: etas (n+1, k, E), valid (n+1, k),
-    point, normal, tip_center, slip (n+1, k, 3), tip_quat (n+1, k, 4).
+    equilibrium (n+1,) bool; residual, rel_residual, force (n+1,) (agents' forces);
+    workspace (n+1,) count; forces (n+1, k, 3) agents' relaxed forces, pseudo_forces
+    (n+1, Q, 3); ws_violation, obstacle_gap (n+1, k); min_pair_gap (n+1,); changes (k,);
+    goal (k,) distances; and the rollout: uv (n+1, k, d) object chart coordinates, valid
+    (n+1, k), point, normal, tip_center, slip (n+1, k, 3), tip_quat (n+1, k, 4).
     """
-    cache = full_cache(static, arr, V)
+    cache = full_cache(static, arr, V, speed)
     fall = solve_phases(
-        static, arr, cache.point, cache.normal, cache.slip, arr.obj_pos, arr.obj_quat,
-        static.cold_iters,
+        static, arr, cache.point, cache.normal, cache.slip, slice(None), static.cold_iters
     )
     fres = jax.tree.map(lambda x: x[1:], fall)
     t = terms_from(static, arr, V, cache, fres)
-    gap = pair_gap(arr, cache.tip_center)
+    gap = pair_gap(arr, cache.tip_center, arr.active)
     pair = jnp.any(gap < arr.margin, axis=(-1, -2))
     obst = jnp.any(cache.obst < 0.0, axis=-1)
     chart = jnp.any(~cache.valid, axis=-1)
-    forces = fall.forces
+    forces = fall.forces[:, : static.k]
     return dict(
         energy=combine(arr, t),
         collision=pair | obst | chart,
@@ -433,40 +484,43 @@ def breakdown(static: Any, arr: Any, V: Array) -> dict[str, Array]:
         rel_residual=fall.rel_residual,
         force=jnp.sum(jnp.linalg.norm(forces, axis=-1), -1),
         forces=forces,
+        pseudo_forces=fall.forces[:, static.k:],
         workspace=jnp.sum(cache.ws > 0.0, axis=-1),
         ws_violation=cache.ws,
         obstacle_gap=cache.obst,
         min_pair_gap=jnp.min(gap, axis=(-1, -2)),
         changes=t.changes,
         goal=goal_distance(static, arr, cache),
-        etas=cache.etas,
+        uv=cache.uv,
         valid=cache.valid,
         point=cache.point,
         normal=cache.normal,
         tip_center=cache.tip_center,
-        tip_quat=cache.tip_quat,
+        tip_quat=tip_quaternions(static, arr, V, speed),
         slip=cache.slip,
     )
 
 
-def energy_smooth(static: Any, arr: Any, V: Array, *, iters: int | None = None) -> Array:
+def energy_smooth(
+    static: Any, arr: Any, V: Array, *, speed: Array | None = None, iters: int | None = None
+) -> Array:
     """Smooth surrogate of E(V) for gradients w.r.t. the continuous arrays (scalar).
 
-    Indicators become residuals: c_j -> sum over fingertip pairs of relu(margin - gap) /
-    margin + sum of relu(-obstacle clearance) / r + number of contacts off their chart;
-    e_j -> relaxed equilibrium residual / scale (ADMM force solve: the default IPM gives
-    unusable gradients at the time of writing; the solver's
-    ``smooth=True`` mode is not used: it fails to broadcast for k > 1 at the time of
-    writing); the workspace count ->
-    violation distance / r; forces, changes and goal distance as in E.
+    ``speed`` (n, k) in [0, 1] scales each agent's twist in each phase (default ones), so
+    gradients with respect to the velocity magnitudes exist; the initial contacts are
+    ``arr.eta0``. Indicators become residuals: c_j -> sum over fingertip pairs of
+    relu(margin - gap) / margin + sum of relu(-obstacle clearance) / r + number of
+    contacts off their chart; e_j -> relaxed equilibrium residual / scale (ADMM force
+    solve); the workspace count -> violation distance / r; forces, changes and goal
+    distance as in E.
     """
-    cache = full_cache(static, arr, V)
+    cache = full_cache(static, arr, V, speed)
     fres = solve_phases(
-        static, arr, cache.point[1:], cache.normal[1:], cache.slip[1:],
-        arr.obj_pos[1:], arr.obj_quat[1:], iters or static.cold_iters, method="admm",
+        static, arr, cache.point[1:], cache.normal[1:], cache.slip[1:], PHASES,
+        iters or static.cold_iters, method="admm",
     )
     r = jnp.min(arr.radius)
-    gap = pair_gap(arr, cache.tip_center[1:])
+    gap = pair_gap(arr, cache.tip_center[1:], arr.active[1:])
     gap = jnp.where(jnp.isinf(gap), arr.margin, gap)
     c = 0.5 * jnp.sum(jax.nn.relu(arr.margin - gap), axis=(-1, -2)) / arr.margin
     c = c + jnp.sum(jax.nn.relu(-cache.obst[1:]), axis=-1) / r
@@ -474,11 +528,12 @@ def energy_smooth(static: Any, arr: Any, V: Array, *, iters: int | None = None) 
     e = fres.rel_residual
     g = jnp.sum(V[1:] != V[:-1], axis=0).astype(c.dtype)
     w = jnp.sum(cache.ws[1:], axis=-1) / r
+    fk = jnp.sum(jnp.sqrt(jnp.sum(fres.forces[..., : static.k, :] ** 2, -1) + 1e-12))
     wt = arr.weights
     E = (
         wt.Kc * jnp.sum(c)
         + wt.Ke * jnp.sum(e)
-        + wt.Kf * jnp.sum(fres.total)
+        + wt.Kf * fk
         + wt.Kg * jnp.sum(g)
         + wt.Kw * jnp.sum(w)
         + wt.Kgoal * jnp.sum(goal_distance(static, arr, cache))

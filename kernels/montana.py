@@ -64,6 +64,9 @@ __all__ = [
     "integrate",
     "integrate_checked",
     "rollout",
+    "FLAT_KINDS",
+    "object_rates",
+    "rollout_object",
     "relative_pose",
     "contact_world",
     "contact_valid",
@@ -275,6 +278,132 @@ def rollout(
     etas = jnp.concatenate([eta0[None], etas], axis=0)
     valids = jnp.concatenate([valid0[None], valids], axis=0)
     return etas, valids
+
+
+# ---------------------------------------------------------------------------------------
+# object-side rollout for isotropic fingertips (spheres in 3D, disks in 2D)
+
+FLAT_KINDS = frozenset({"box", "plane", "rectangle", "line"})
+"""Object kinds whose faces are flat: the object-side rates are constant on a face."""
+
+
+def object_rates(obj: Surface, face, uv: jax.Array, twist: jax.Array, kf) -> jax.Array:
+    """d(alpha_o)/dt for an isotropic fingertip of curvature ``kf`` (= 1 / radius).
+
+    With K_f = kf I, K~_f = K_f for every psi, so the object-side rates of :func:`rates`
+    need neither the fingertip coordinates nor psi:
+    3D: M_o alpha_o' = (K_o + kf I)^-1 (w_perp + kf v); 2D: M_o s_o' = (w + kf v) / (k_o + kf).
+    uv (2,) [2D: (1,)], twist (4,) -> same shape as uv.
+    """
+    twist = jnp.asarray(twist, uv.dtype)
+    g = geometry(obj, face, uv)
+    if obj.dim == 3:
+        ks = g.K + kf * jnp.eye(2, dtype=uv.dtype)
+        wp = jnp.stack([twist[3], -twist[2]])
+        return _solve2(g.M, _solve2(ks, wp + kf * twist[:2]))
+    return ((twist[2] + kf * twist[0]) / (g.K[0, 0] + kf) / g.M[0, 0]).reshape(1)
+
+
+def _rodrigues(w: jax.Array) -> jax.Array:
+    """Rotation matrix exp([w]x) of a rotation vector w (3,), smooth at w = 0."""
+    th2 = jnp.sum(w * w)
+    small = th2 < 1e-12
+    th = jnp.sqrt(jnp.where(small, 1.0, th2))
+    a = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
+    b = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / jnp.where(small, 1.0, th2))
+    z = jnp.zeros_like(w[0])
+    W = jnp.stack(
+        [jnp.stack([z, -w[2], w[1]]), jnp.stack([w[2], z, -w[0]]), jnp.stack([-w[1], w[0], z])]
+    )
+    return jnp.eye(3, dtype=w.dtype) + a * W + b * (W @ W)
+
+
+def _omega_body(obj: Surface, face, uv: jax.Array, twist: jax.Array) -> jax.Array:
+    """Angular velocity (3,) of the fingertip relative to the object, object body frame."""
+    if obj.dim == 3:
+        F = geometry(obj, face, uv).frame
+        return F[:, 0] * twist[2] + F[:, 1] * twist[3]
+    z = jnp.zeros_like(twist[2])
+    return jnp.stack([z, z, twist[2]])
+
+
+def rollout_object(
+    obj: Surface,
+    face,
+    uv0: jax.Array,
+    twists: jax.Array,
+    kf,
+    duration,
+    substeps: int,
+    R0: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array, jax.Array | None]:
+    """Object-side contact coordinates of ONE agent with an isotropic fingertip.
+
+    uv0 (d,) object chart coordinates (d = 2 in 3D, 1 in 2D), twists (n, 4) the twist of
+    each phase (rows of :func:`symbol_twists`, possibly scaled), kf = 1 / fingertip radius,
+    duration: phase time, substeps (static). On flat faces (:data:`FLAT_KINDS`) the rates
+    are constant, the motion is exact in closed form (a cumulative sum) and ``substeps``
+    is ignored; otherwise classical RK4 with ``substeps`` steps per phase.
+    R0 (3, 3) optional relative rotation fingertip body -> object body at the start: then
+    it is carried along (dR/dt = [omega]x R, omega the relative angular velocity in the
+    object frame; exact on flat faces, midpoint exponential steps otherwise).
+    Returns uvs (n+1, d), valid (n+1,) bool (sticky; uv frozen once invalid, as
+    :func:`rollout`) and Rs (n+1, 3, 3) (None without R0).
+    """
+    dt = uv0.dtype
+    tw = jnp.asarray(twists, dt)
+    h = jnp.asarray(duration, dt)
+    kf = jnp.asarray(kf, dt)
+    ok0 = in_chart(obj, face, uv0) & jnp.all(jnp.isfinite(uv0))
+    if obj.kind in FLAT_KINDS:
+        rate = jax.vmap(lambda t: object_rates(obj, face, uv0, t, kf))(tw)  # (n, d)
+        uvs = uv0[None] + jnp.cumsum(h * rate, axis=0)
+        ok = jax.vmap(lambda u: in_chart(obj, face, u))(uvs)
+        valid = jnp.cumprod(jnp.concatenate([ok0[None], ok]).astype(jnp.int32)).astype(bool)
+        uvs = jnp.concatenate([uv0[None], uvs])
+        last = jnp.maximum(jnp.sum(valid.astype(jnp.int32)) - 1, 0)
+        uvs = jnp.where(valid[:, None], uvs, uvs[last])
+        if R0 is None:
+            return uvs, valid, None
+        om = jax.vmap(lambda t: _omega_body(obj, face, uv0, t))(tw)  # constant on a face
+        om = om * valid[1:, None].astype(dt)
+
+        def rot(R, w):
+            R = _rodrigues(h * w) @ R
+            return R, R
+
+        _, Rs = jax.lax.scan(rot, jnp.asarray(R0, dt), om)
+        return uvs, valid, jnp.concatenate([jnp.asarray(R0, dt)[None], Rs])
+
+    hs = h / substeps
+
+    def sub(carry, _):
+        uv, ok, R, t = carry
+        f = lambda y: object_rates(obj, face, y, t, kf)  # noqa: E731
+        k1 = f(uv)
+        k2 = f(uv + 0.5 * hs * k1)
+        k3 = f(uv + 0.5 * hs * k2)
+        k4 = f(uv + hs * k3)
+        new = uv + hs / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        good = ok & in_chart(obj, face, new) & jnp.all(jnp.isfinite(new))
+        if R is not None:
+            w = _omega_body(obj, face, uv + 0.5 * hs * k2, t)
+            R = jnp.where(good, _rodrigues(hs * w) @ R, R)
+        new = jnp.where(good, new, uv)
+        return (new, good, R, t), None
+
+    def phase(carry, t):
+        uv, ok, R = carry
+        (uv, ok, R, _), _ = jax.lax.scan(sub, (uv, ok, R, t), None, length=substeps)
+        return (uv, ok, R), (uv, ok, R)
+
+    R0a = None if R0 is None else jnp.asarray(R0, dt)
+    _, (uvs, valid, Rs) = jax.lax.scan(phase, (uv0, ok0, R0a), tw)
+    uvs = jnp.concatenate([uv0[None], uvs])
+    valid = jnp.concatenate([ok0[None], valid])
+    if R0 is None:
+        return uvs, valid, None
+    return uvs, valid, jnp.concatenate([R0a[None], Rs])
 
 
 # ---------------------------------------------------------------------------------------

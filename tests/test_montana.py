@@ -355,3 +355,28 @@ def test_symbols_and_quaternions():
     assert np.allclose(R, rots.as_matrix(), atol=1e-12)
     assert Mt.initial_eta(OBJECTS_3D["box"][0], TIP_3D, 4, [0.1, 0.2]).shape == (5,)
     assert Mt.initial_eta(OBJECTS_2D["disk"][0], TIP_2D, 0, [0.3]).shape == (2,)
+
+
+@pytest.mark.parametrize("name", ["box", "superquadric", "rectangle", "rounded_rectangle"])
+def test_object_side_rollout_matches_full_rollout(name):
+    """rollout_object (object coordinates only, isotropic tip) against the full Montana
+    rollout (tested against geometry above): same object coordinates, same validity, and
+    the carried relative rotation equals the one rebuilt from the full state."""
+    obj, faces = OBJECTS_3D[name] if name in OBJECTS_3D else OBJECTS_2D[name]
+    tip = TIP_3D if obj.dim == 3 else TIP_2D
+    rng = np.random.default_rng(7)
+    face = faces[-1]
+    uv0 = np.array([0.05, -0.1]) if obj.dim == 3 else np.array([0.1])
+    eta0 = Mt.initial_eta(obj, tip, face, uv0, psi=0.4)
+    tw = Mt.symbol_twists(obj.dim, 0.05, 0.3)
+    V = rng.integers(0, tw.shape[0], size=(6, 1))
+    etas, valid = Mt.rollout(obj, tip, jnp.array([face]), eta0[None], jnp.array(V), tw, 0.5, 16)
+    R0, _ = Mt.relative_pose(obj, tip, face, eta0)
+    sl = slice(2, 4) if obj.dim == 3 else slice(1, 2)
+    uvs, v2, Rs = Mt.rollout_object(obj, face, eta0[sl], tw[V[:, 0]], 1 / 0.15, 0.5, 16, R0=R0)
+    Rfull = jax.vmap(lambda e: Mt.relative_pose(obj, tip, face, e)[0])(etas[:, 0])
+    ok = np.asarray(valid[:, 0])
+    assert ok.sum() >= 3
+    np.testing.assert_array_equal(np.asarray(v2)[ok], True)
+    np.testing.assert_allclose(np.asarray(uvs)[ok], np.asarray(etas[:, 0, sl])[ok], atol=1e-9)
+    np.testing.assert_allclose(np.asarray(Rs)[ok], np.asarray(Rfull)[ok], atol=1e-5)
