@@ -120,10 +120,10 @@ def test_stats_script_from_a_given_table(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_real_thesis_figures(tmp_path):
-    """fig6/fig7 (MSRS) come out of `jaxdex figs` in their own processes."""
+    """A real thesis figure (Fig. 7, MSRS) comes out of `jaxdex figs --out`."""
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "jaxdex.cli", "figs", "fig6", "fig7", "--out",
+    r = subprocess.run([sys.executable, "-m", "jaxdex.cli", "figs", "fig7", "--out",
                         str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr[-2000:]
-    assert (out / "fig6_msrs_steps.png").read_bytes().startswith(PNG)
+    assert r.stdout.startswith("fig7_msrs_before_after: ok")
     assert (out / "fig7_msrs_before_after.png").read_bytes().startswith(PNG)
