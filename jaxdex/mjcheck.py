@@ -28,8 +28,13 @@ dropped (error > 2 cm) and at least one contact (tip or obstacle within ``contac
 remains at every step after ``lead``. The plan passes when the nominal world passes and
 the fraction of randomised worlds that pass is >= ``min_rate`` (default 1).
 
-Contact model: elliptic cones, impratio 10, solref (2 dt, 1), timestep 2 ms. MJX runs
-in fixed chunks of steps (one compile per model structure and batch size).
+Contact model: elliptic cones, impratio 30, 50 solver iterations, solref (2 dt, 1),
+timestep 1 ms. MuJoCo's soft contacts creep: a grasp that carries the weight by friction
+slides slowly even inside the cone (measured on the hand-built box carry: the object
+turns away from the plan by ~1 deg/s with the session-1 settings impratio 10, dt 2 ms;
+~0.2 deg/s with these), so long plans (6 s and more) need the lower creep to be judged
+on the plan and not on the simulator. MJX runs in fixed chunks of steps (one compile per
+model structure and batch size).
 """
 
 from __future__ import annotations
@@ -62,7 +67,9 @@ class CheckConfig(NamedTuple):
     pos_tol: float = 0.005
     ang_tol: float = 3.0
     min_rate: float = 1.0
-    timestep: float = 0.002
+    timestep: float = 0.001
+    impratio: float = 30.0
+    iterations: int = 50
     press: float = 0.01
     kt: float = 300.0
     damping: float = 3.0
@@ -72,6 +79,7 @@ class CheckConfig(NamedTuple):
     rot_damping: float = 0.2
     contact_dist: float = 2e-4
     drop_dist: float = 0.02
+    force_interp: str = "linear"
     chunk: int = 100
 
 
@@ -95,6 +103,7 @@ class Problem:
     mass_scale: np.ndarray  # (B,)
     friction_scale: np.ndarray  # (B,)
     tip_quat: np.ndarray   # (S, k, 4) planned tip orientations
+    vel: np.ndarray        # (S, k, 6) planned tip velocity and angular velocity (world)
     gravity: np.ndarray
     lead: float
     names: list[str]
@@ -102,6 +111,7 @@ class Problem:
     kr: float = 10.0
     rot_damping: float = 0.2
     contact_dist: float = 2e-4
+    cone_ratio: float = float("nan")  # max |f_t| / (mu f_n) over the planned forces
 
 
 # ----------------------------------------------------------------------------- model
@@ -147,7 +157,8 @@ def build_xml(scene: Scene, radii: np.ndarray, mus: np.ndarray, start: np.ndarra
     lines = [
         '<mujoco model="jaxdex_check">',
         f'  <option timestep="{dt}" gravity="{_vs(scene.gravity)}" cone="elliptic" '
-        'impratio="10" iterations="20" ls_iterations="10"/>',
+        f'impratio="{cfg.impratio:.6g}" iterations="{int(cfg.iterations)}" '
+        'ls_iterations="10"/>',
         f'  <default><geom solref="{2 * dt:.6g} 1" solimp="0.95 0.99 0.001"/>'
         '</default>',
         "  <worldbody>",
@@ -261,6 +272,7 @@ def build_problem(run_dir: str | Path, cfg: CheckConfig = DEFAULT_CONFIG) -> Pro
     ok = inc & np.all(np.isfinite(normal), axis=2) & np.all(np.isfinite(force), axis=2)
     normal = np.where(ok[..., None], normal, 0.0)
     force = np.where(ok[..., None], force, 0.0)
+    cone = cone_ratio(force, normal, mus)
     # inward normals in the body frame per phase
     nb = np.einsum("pji,pkj->pki", np.stack([quat_to_matrix(q) for q in quat_p]), normal)
     nl = np.linalg.norm(nb, axis=2, keepdims=True)
@@ -279,7 +291,10 @@ def build_problem(run_dir: str | Path, cfg: CheckConfig = DEFAULT_CONFIG) -> Pro
     j0 = np.floor(ph).astype(int)
     j1 = np.minimum(j0 + 1, P - 1)
     s = (ph - j0)[:, None, None]
-    f = (1 - s) * force[j0] + s * force[j1]
+    if cfg.force_interp == "linear":
+        f = (1 - s) * force[j0] + s * force[j1]
+    else:  # during phase j the force of phase j's mode (computed at its end) acts
+        f = force[np.minimum(np.ceil(ph - 1e-9).astype(int), P - 1)]
     act = inc[j0] & (inc[j1] | (s[:, :, 0] < 1e-9))
     nbt = (1 - s) * nb[j0] + s * nb[j1]
     nbt /= np.maximum(np.linalg.norm(nbt, axis=2, keepdims=True), 1e-12)
@@ -308,9 +323,33 @@ def build_problem(run_dir: str | Path, cfg: CheckConfig = DEFAULT_CONFIG) -> Pro
     lead = 0.0
     if traj["phase"] is not None and np.any(traj["phase"] > 0):
         lead = float(traj["t"][max(int(np.argmax(traj["phase"] > 0)) - 1, 0)])
-    return Problem(xml, k, dt, tr, cen, gain, f, ref_pos, ref_quat, q0, ms, fs, tq,
+    vel = np.concatenate([np.gradient(cen, dt, axis=0) if S > 1 else np.zeros_like(cen),
+                          _ang_vel(tq, dt)], axis=2)
+    return Problem(xml, k, dt, tr, cen, gain, f, ref_pos, ref_quat, q0, ms, fs, tq, vel,
                    np.asarray(scene.gravity, float), min(lead, 0.1), names, cfg.damping,
-                   cfg.kr, cfg.rot_damping, cfg.contact_dist)
+                   cfg.kr, cfg.rot_damping, cfg.contact_dist,
+                   float(np.max(cone)) if cone.size else float("nan"))
+
+
+def _ang_vel(q: np.ndarray, dt: float) -> np.ndarray:
+    """World angular velocities (S, k, 3) of unit quaternion tracks q (S, k, 4)."""
+    if len(q) < 2:
+        return np.zeros(q.shape[:-1] + (3,))
+    dq = quat_mul(q[1:], q[:-1] * np.array([1.0, -1.0, -1.0, -1.0]))
+    dq = np.where(dq[..., :1] < 0, -dq, dq)
+    w = 2.0 * dq[..., 1:] / dt  # small-angle: rotation vector per step
+    w = np.concatenate([w[:1], 0.5 * (w[1:] + w[:-1]), w[-1:]], axis=0)
+    return w
+
+
+def cone_ratio(force: np.ndarray, normal: np.ndarray, mu: np.ndarray) -> np.ndarray:
+    """|f_t| / (mu f_n) per phase and agent (P, k) from forces and inward normals (P, k, 3)
+    and mu (k,): 1 = on the friction cone edge, > 1 outside; 0 where there is no force."""
+    fn = np.sum(force * normal, axis=-1)
+    ft = np.linalg.norm(force - fn[..., None] * normal, axis=-1)
+    cap = np.asarray(mu, float)[None, :] * np.maximum(fn, 0.0)
+    return np.where(np.linalg.norm(force, axis=-1) > 1e-12,
+                    np.where(cap > 1e-15, ft / np.maximum(cap, 1e-300), np.inf), 0.0)
 
 
 # ----------------------------------------------------------------------------- backends
@@ -334,13 +373,16 @@ def _model(xml: str) -> Any:
     return mujoco.MjModel.from_xml_string(xml)
 
 
-def _wrench(xp, qpos, qvel, c, K, f, qr, mg, pb: Problem):
-    """Applied wrenches (k, 6) on the tips from their free-joint state (xp = np or jnp)."""
+def _wrench(xp, qpos, qvel, c, K, f, qr, vr, mg, pb: Problem):
+    """Applied wrenches (k, 6) on the tips from their free-joint state (xp = np or jnp):
+    stiffness K to the planned centre c, feed-forward force f, damping of the velocity
+    error against the planned velocity vr[:, :3]; orientation servo to qr with damping of
+    the angular-velocity error against vr[:, 3:] (velocity feed-forward: no lag)."""
     k = c.shape[0]
     qp = qpos[7:].reshape(k, 7)
     qv = qvel[6:].reshape(k, 6)
     x, q = qp[:, :3], qp[:, 3:]
-    F = xp.einsum("kij,kj->ki", K, c - x) + f - pb.damping * qv[:, :3] + mg
+    F = xp.einsum("kij,kj->ki", K, c - x) + f - pb.damping * (qv[:, :3] - vr[:, :3]) + mg
     w, v = q[:, :1], q[:, 1:]
     # world angular velocity = R(q) w_local
     wl = qv[:, 3:]
@@ -350,7 +392,7 @@ def _wrench(xp, qpos, qvel, c, K, f, qr, mg, pb: Problem):
     ew = qr[:, :1] * w + xp.sum(qr[:, 1:] * v, axis=1, keepdims=True)
     ev = -qr[:, :1] * v + w * qr[:, 1:] - xp.cross(qr[:, 1:], v)
     err = 2.0 * xp.where(ew < 0, -ev, ev)
-    tau = pb.kr * err - pb.rot_damping * ww
+    tau = pb.kr * err - pb.rot_damping * (ww - vr[:, 3:])
     return xp.concatenate([F, tau], axis=1)
 
 
@@ -380,7 +422,7 @@ def run_mujoco(pb: Problem) -> tuple[np.ndarray, np.ndarray]:
         ncon[b, 0] = _count_c(d, og, pb.contact_dist)
         for s in range(S):
             d.xfrc_applied[tips] = _wrench(np, d.qpos, d.qvel, pb.centre[s], pb.gain[s],
-                                           pb.force[s], pb.tip_quat[s], mg, pb)
+                                           pb.force[s], pb.tip_quat[s], pb.vel[s], mg, pb)
             mujoco.mj_step(m, d)
             poses[b, s + 1] = d.qpos[:7]
             ncon[b, s + 1] = _count_c(d, og, pb.contact_dist)
@@ -417,19 +459,19 @@ def _mjx_chunk(pb_static: tuple):
     consts = Problem.__new__(Problem)
     consts.damping, consts.kr, consts.rot_damping = damping, kr, rot_damping
 
-    def one(mx, d, centre, gain, force, tquat, tips, mg, og, cdist):
+    def one(mx, d, centre, gain, force, tquat, vel, tips, mg, og, cdist):
         def body(d, inp):
-            c, K, f, qr = inp
-            w = _wrench(jnp, d.qpos, d.qvel, c, K, f, qr, mg, consts)
+            c, K, f, qr, vr = inp
+            w = _wrench(jnp, d.qpos, d.qvel, c, K, f, qr, vr, mg, consts)
             d = mjx.step(mx, d.replace(xfrc_applied=d.xfrc_applied.at[tips].set(w)))
             con = d._impl.contact
             hit = ((con.geom[:, 0] == og) | (con.geom[:, 1] == og)) & (con.dist < cdist)
             return d, (d.qpos[:7], jnp.sum(hit))
-        return jax.lax.scan(body, d, (centre, gain, force, tquat))
+        return jax.lax.scan(body, d, (centre, gain, force, tquat, vel))
 
-    def batched(mx, axes, d, centre, gain, force, tquat, tips, mg, og, cdist):
-        f = jax.vmap(one, in_axes=(axes.tree, 0) + (None,) * 8)
-        return f(mx, d, centre, gain, force, tquat, tips, mg, og, cdist)
+    def batched(mx, axes, d, centre, gain, force, tquat, vel, tips, mg, og, cdist):
+        f = jax.vmap(one, in_axes=(axes.tree, 0) + (None,) * 9)
+        return f(mx, d, centre, gain, force, tquat, vel, tips, mg, og, cdist)
 
     return jax.jit(batched, static_argnums=(1,))
 
@@ -481,7 +523,8 @@ def run_mjx(pb: Problem, chunk: int = 100) -> tuple[np.ndarray, np.ndarray]:
         a = np.concatenate([a, np.repeat(a[-1:], pad, axis=0)]) if pad else a
         return jnp.asarray(a, dtype)
 
-    cen, gain, frc, tq = (padded(x) for x in (pb.centre, pb.gain, pb.force, pb.tip_quat))
+    cen, gain, frc, tq, vel = (padded(x) for x in (pb.centre, pb.gain, pb.force, pb.tip_quat,
+                                                    pb.vel))
     fn = _mjx_chunk((float(pb.damping), float(pb.kr), float(pb.rot_damping)))
     c0 = d0._impl.contact
     hit0 = ((c0.geom[..., 0] == og) | (c0.geom[..., 1] == og)) & (c0.dist < pb.contact_dist)
@@ -490,7 +533,8 @@ def run_mjx(pb: Problem, chunk: int = 100) -> tuple[np.ndarray, np.ndarray]:
     args = (jnp.asarray(tips), jnp.asarray(mg, dtype), og, jnp.asarray(pb.contact_dist, dtype))
     for c in range(nchunk):
         sl = slice(c * chunk, (c + 1) * chunk)
-        d, (q, nc) = fn(mxb, _Axes(axes), d, cen[sl], gain[sl], frc[sl], tq[sl], *args)
+        d, (q, nc) = fn(mxb, _Axes(axes), d, cen[sl], gain[sl], frc[sl], tq[sl], vel[sl],
+                        *args)
         poses.append(np.asarray(q))
         ncon.append(np.asarray(nc))
     return (np.concatenate(poses, axis=1)[:, : S + 1],
@@ -554,6 +598,8 @@ def _num(x: float) -> float | None:
 def check_config(**kw: Any) -> CheckConfig:
     """CheckConfig with keyword overrides, validated (UserError)."""
     cfg = CheckConfig()._replace(**{k: v for k, v in kw.items() if v is not None})
+    if cfg.force_interp not in ("phase", "linear"):
+        raise user_error("check", "force_interp", cfg.force_interp, "'phase' or 'linear'")
     if cfg.backend not in BACKENDS:
         raise user_error("check", "backend", cfg.backend, f"one of {list(BACKENDS)}")
     for key in ("pos_tol", "ang_tol", "timestep", "press", "kt", "tip_mass"):
@@ -587,7 +633,12 @@ def check_run(run_dir: str | Path, cfg: CheckConfig = DEFAULT_CONFIG) -> dict:
     out, _, _ = check_problem(pb, cfg)
     head = {"pass": out.pop("pass"), "backend": cfg.backend, "supported": True,
             "duration": float(pb.t[-1]), "steps": len(pb.centre),
-            "pos_tol": cfg.pos_tol, "ang_tol_deg": cfg.ang_tol, "spread": cfg.spread}
+            "pos_tol": cfg.pos_tol, "ang_tol_deg": cfg.ang_tol, "spread": cfg.spread,
+            "max_cone_ratio": _num(pb.cone_ratio), "warnings": []}
+    if np.isfinite(pb.cone_ratio) and pb.cone_ratio > 0.97:
+        head["warnings"].append(
+            f"planned forces on the friction cone edge (max |f_t|/(mu f_n) = "
+            f"{pb.cone_ratio:.3f}): no margin for slip; plan with a friction margin")
     return head | out
 
 
