@@ -823,6 +823,7 @@ def run_batch(batch: Batch, sweep: Sweep, sp: SweepProblem, *, shard: bool = Fal
     """Run one batch; returns (rows, traces) column dicts (padding dropped)."""
     import jax
     import jax.numpy as jnp
+    from jax.tree_util import Partial
 
     from jaxdex.kernels import anneal
 
@@ -842,7 +843,7 @@ def run_batch(batch: Batch, sweep: Sweep, sp: SweepProblem, *, shard: bool = Fal
     k_init, k_run = ks[:, 0], ks[:, 1]
     max_steps = jnp.asarray([s["n_steps"] for s in settings], jnp.int32)
     prob = sp.problem
-    fn = anneal._as_partial(prob.energy_fn)
+    fn = prob.energy_fn if isinstance(prob.energy_fn, Partial) else Partial(prob.energy_fn)
     init, icache, chunk_fn, cache = _programs(batch.static, prob.n, prob.k, prob.n_symbols)
     if shard:
         from jaxdex.sharding import shard_chains
