@@ -67,6 +67,11 @@ Fingertips must not overlap each other or penetrate obstacles at the start.
 ``[robot]`` (optional; only with agents that name a robot)
 ----------------------------------------------------------
 ``margin``   m, >= 0, default 0.01: widening of the derived reachable shells.
+``reach``    "shell" (default): robot agents without a workspace get the conservative
+             reachable shell (never penalises a reachable point); "inscribed" (puma_hand
+             only): a sphere around the start fingertip centre inside the finger's reach
+             (closed-form finger IK, joint ranges shrunk by 0.02 rad, radius <= 3 cm), so
+             planned fingertip centres are reachable (an under-approximation).
 ``palm_position`` (3), ``palm_quaternion`` [w, x, y, z]: the palm (PUMA flange) pose
              held during a puma_hand plan, default [0.5, 0, 0.5], [0, 1, 0, 0] (palm
              facing down); only for puma_hand agents.
@@ -181,11 +186,12 @@ class WorkspaceSpec:
 
 @dataclass(frozen=True)
 class RobotSetup:
-    """Scene ``[robot]`` table: shell margin (m) and the held palm pose (puma_hand)."""
+    """Scene ``[robot]`` table: shell margin (m), reach kind, held palm pose (puma_hand)."""
 
     margin: float = 0.01
     palm_position: np.ndarray | None = None
     palm_quaternion: np.ndarray | None = None
+    reach: str = "shell"
 
 
 @dataclass(frozen=True)
@@ -464,7 +470,6 @@ def parse_scene(
         raise V.err("agents", agents_raw, "at least one [[agents]] table")
     agents = tuple(_parse_agent(V, f"agents[{i}]", a, i, dim) for i, a in enumerate(agents_raw))
     _unique(V, "agents", [a.name for a in agents])
-    agents, robot_setup = _robot_agents(V, data, agents, dim)
 
     obstacles_raw = data.get("obstacles", [])
     if not isinstance(obstacles_raw, list):
@@ -474,6 +479,7 @@ def parse_scene(
     _unique(V, "obstacles", [o.name for o in obstacles])
 
     task = _parse_task(V, data["task"], dim, len(agents))
+    agents, robot_setup = _robot_agents(V, data, agents, dim, obj, task.start)
 
     planner = PlannerSpec()
     if "planner" in data:
@@ -578,7 +584,8 @@ def _parse_agent(V: _V, key: str, raw: Any, i: int, dim: int) -> AgentSpec:
 
 
 # --- robots (issue 7): agents carried by robot chains, the [robot] table, derived shells
-def _robot_agents(V: _V, data: Mapping[str, Any], agents: tuple[AgentSpec, ...], dim: int
+def _robot_agents(V: _V, data: Mapping[str, Any], agents: tuple[AgentSpec, ...], dim: int,
+                  obj: ObjectSpec, start: Pose
                   ) -> tuple[tuple[AgentSpec, ...], RobotSetup | None]:
     """Check the agents' ``robot`` keys and the ``[robot]`` table; give robot-carried
     agents without a workspace their reachable shell."""
@@ -615,25 +622,38 @@ def _robot_agents(V: _V, data: Mapping[str, Any], agents: tuple[AgentSpec, ...],
     hand = "puma_hand" in models
     setup = RobotSetup()
     if "robot" in data:
-        opt = ("margin", "palm_position", "palm_quaternion") if hand else ("margin",)
+        opt = ("margin", "reach", "palm_position", "palm_quaternion") if hand else (
+            "margin", "reach")
         r = V.table("robot", data["robot"], (), opt)
         margin = V.number("robot.margin", r.get("margin", 0.01), lo=0.0)
+        reach_kind = V.string("robot.reach", r.get("reach", "shell"),
+                              ("shell", "inscribed") if hand else ("shell",))
         pp = V.vec3("robot.palm_position", r["palm_position"], 3) if "palm_position" in r \
             else None
         pq = V.quaternion("robot.palm_quaternion", r["palm_quaternion"]) \
             if "palm_quaternion" in r else None
         setup = RobotSetup(margin=margin, palm_position=None if pp is None else _ro(pp),
-                           palm_quaternion=None if pq is None else _ro(pq))
+                           palm_quaternion=None if pq is None else _ro(pq), reach=reach_kind)
     if hand:
         setup = RobotSetup(
-            margin=setup.margin,
+            margin=setup.margin, reach=setup.reach,
             palm_position=_ro(reach.DEFAULT_PALM_POSITION if setup.palm_position is None
                               else setup.palm_position),
             palm_quaternion=_ro(reach.DEFAULT_PALM_QUATERNION if setup.palm_quaternion is None
                                 else setup.palm_quaternion))
     out = list(agents)
+    R0 = quat_to_matrix(start.quaternion)
     for i, a in used:
-        if a.workspace is None:
+        if a.workspace is None and setup.reach == "inscribed":
+            n = shapes.normal(obj.shape, obj.size, a.contact)
+            c0 = start.position + R0 @ (a.contact + a.radius * n)
+            ws = reach.inscribed_workspace(a, setup, c0)
+            if ws.radius < 2e-3:
+                raise V.err(f"agents[{i}].contact", list(a.contact), "a grasp whose fingertip "
+                            f"{a.robot!r} reaches a ball of >= 2 mm around its start (only "
+                            f"{ws.radius * 1e3:.2g} mm)")
+            out[i] = replace(a, workspace=ws)
+        elif a.workspace is None:
             out[i] = replace(a, workspace=reach.workspace_for(a, setup))
     return tuple(out), setup
 
@@ -872,7 +892,8 @@ def scene_to_toml(s: Scene) -> str:
             L.append(f"quaternion = {_toml_value(ob.quaternion)}" if s.dim == 3
                      else f"angle = {_toml_value(_angle(ob.quaternion))}")
     if s.robot is not None:  # robots (issue 7)
-        L += ["", "[robot]", f"margin = {_toml_value(s.robot.margin)}"]
+        L += ["", "[robot]", f"margin = {_toml_value(s.robot.margin)}",
+              f"reach = {_toml_value(s.robot.reach)}"]
         if s.robot.palm_position is not None:
             L += [f"palm_position = {_toml_value(s.robot.palm_position)}",
                   f"palm_quaternion = {_toml_value(s.robot.palm_quaternion)}"]

@@ -69,6 +69,14 @@ def _tips(plan: Mapping) -> np.ndarray:
     return np.asarray(rows, dtype=float)
 
 
+def _clip(q: np.ndarray, lim: np.ndarray, tol: float = 1e-6) -> np.ndarray:
+    """Clip joints (T, n) onto the MuJoCo ranges (n, 2) when they are off by <= tol rad
+    (the URDF limits of pytorch-kinematics are float32-rounded); larger excursions stay
+    (and are reported)."""
+    c = np.clip(q, lim[:, 0], lim[:, 1])
+    return np.where(np.abs(c - q) <= tol, c, q)
+
+
 def robot_chains_of(scene: Any) -> list[str]:
     """Agent chains of a robot scene in agent order (UserError when an agent has none)."""
     chains = [a.robot for a in scene.agents]
@@ -76,6 +84,25 @@ def robot_chains_of(scene: Any) -> list[str]:
         raise UserError(f"{scene.name}: every agent needs a robot for robot outputs "
                         "(some agents name none)")
     return chains
+
+
+def elbow_up_start(chain: str, target: np.ndarray, *, candidates: int = 24,
+                   seed: int = 0) -> np.ndarray:
+    """Arm joints (6,) reaching ``target`` (3,) with the elbow highest (then the least
+    wrist roll |q4| + |q6|): IK from ``candidates`` random restarts, MuJoCo FK scoring.
+    Keeps the links of arms that reach over a table above it."""
+    from jaxdex.robots.ik import IKSolver
+    from jaxdex.robots.robot import chain_spec, load_model, mujoco_site_poses
+
+    solver = IKSolver(chain, retries=4, seed=seed)
+    res = solver.solve(np.tile(np.asarray(target, float), (candidates, 1)))
+    spec = chain_spec(chain)
+    prefix = spec.joints[0][: -len("q1")]
+    _, elbow = mujoco_site_poses(load_model(spec.model), res.q, (spec.tip,), spec.joints,
+                                 bodies=(f"{prefix}link3",))
+    score = np.where(res.success, elbow[:, 0, 2] - 1e-3 * (np.abs(res.q[:, 3])
+                                                            + np.abs(res.q[:, 5])), -np.inf)
+    return res.q[int(np.argmax(score))]
 
 
 def robot_joints(
@@ -115,18 +142,20 @@ def robot_joints(
         path = jp.puma_hand_joint_path(pos, quat, finger_tips, max_step=max_step, tol=tol,
                                        retries=retries, seed=seed)
         robots = ("puma_hand",)
-        q = {"puma_hand": path.q[:, 0]}
         names = {"puma_hand": chain_spec("puma_hand/flange").joints + tuple(
             j for k in range(3) for j in chain_spec(f"hand/f{k}").joints)}
         full_model = load_model("puma_hand")
+        limits = {"puma_hand": full_model.jnt_range[[full_model.joint(n).id
+                                                     for n in names["puma_hand"]]]}
+        q = {"puma_hand": _clip(path.q[:, 0], limits["puma_hand"])}
         sites = tuple(chain_spec(c).tip for c in chains)
         P, _ = mujoco_site_poses(full_model, q["puma_hand"], sites, names["puma_hand"])
         residual = np.linalg.norm(P[..., :3, 3] - dense, axis=-1)
-        limits = {"puma_hand": full_model.jnt_range[[full_model.joint(n).id
-                                                     for n in names["puma_hand"]]]}
     else:
-        path = jp.arms_joint_path(tuple(chains), dense, max_step=max_step, retries=retries,
-                                  seed=seed)
+        q_start = np.stack([elbow_up_start(c, dense[0, i], seed=seed + i)
+                            for i, c in enumerate(chains)])
+        path = jp.arms_joint_path(tuple(chains), dense, q_start, max_step=max_step,
+                                  retries=retries, seed=seed)
         robots = tuple(robot_of_chain(c) for c in chains)
         q = {r: path.q[:, i] for i, r in enumerate(robots)}
         names = {r: chain_spec(c).joints for r, c in zip(robots, chains, strict=True)}
@@ -135,9 +164,10 @@ def robot_joints(
         for i, (r, c) in enumerate(zip(robots, chains, strict=True)):  # MuJoCo FK check
             spec = chain_spec(c)
             m = load_model(spec.model)
+            limits[r] = m.jnt_range[[m.joint(n).id for n in spec.joints]]
+            q[r] = _clip(q[r], limits[r])
             P, _ = mujoco_site_poses(m, q[r], (spec.tip,), spec.joints)
             residual[:, i] = np.linalg.norm(P[:, 0, :3, 3] - dense[:, i], axis=-1)
-            limits[r] = m.jnt_range[[m.joint(n).id for n in spec.joints]]
     step = np.zeros((T, len(robots)))
     inside = np.zeros((T, len(robots)), bool)
     for i, r in enumerate(robots):

@@ -257,3 +257,91 @@ def workspace_for(agent: object, robot: object | None = None) -> WorkspaceSpec:
     center = np.array(center, dtype=np.float64)
     center.flags.writeable = False
     return WorkspaceSpec("shell", center, radius=float(hi), inner_radius=float(lo))
+
+
+# ------------------------------------------------- inscribed finger regions (hand)
+
+
+def _finger_frames(palm_position: np.ndarray, palm_quaternion: np.ndarray) -> np.ndarray:
+    """World poses (3, 4, 4) of the fingers' DH frames 0 for a palm pose."""
+    from jaxdex.robots import dh
+
+    T = np.eye(4)
+    T[:3, :3] = _quat_matrix(palm_quaternion)
+    T[:3, 3] = palm_position
+    return np.stack([T @ dh.finger_base(k) for k in range(3)])
+
+
+def finger_reachable(k: int, points: np.ndarray, palm_position: np.ndarray,
+                     palm_quaternion: np.ndarray, *, slack: float = 0.0) -> np.ndarray:
+    """Whether finger k's tip centre reaches world points (N, 3) -> (N,) bool, in closed
+    form: joint 1 turns the (q2, q3) planar two-link about the base normal, so a point is
+    reachable iff q1 = azimuth (or azimuth + pi, reaching back over the axis) lies in its
+    range and the planar two-link reaches the point's (radial, height) with q2, q3 in
+    range. ``slack`` (rad) shrinks every joint range on both sides."""
+    from jaxdex.robots import dh
+
+    F = dh.FINGER
+    B = _finger_frames(np.asarray(palm_position, float), np.asarray(palm_quaternion, float))[k]
+    p = (np.atleast_2d(np.asarray(points, float)) - B[:3, 3]) @ B[:3, :3]
+    lo = np.asarray(F.lower) + slack
+    hi = np.asarray(F.upper) - slack
+    a2, a3 = F.a[1], F.a[2]
+    v = p[:, 2] - F.d[0]
+    rho = np.hypot(p[:, 0], p[:, 1])
+    psi = np.arctan2(p[:, 1], p[:, 0])
+    ok = np.zeros(p.shape[0], bool)
+    for q1, u in ((psi, rho), (np.angle(np.exp(1j * (psi + np.pi))), -rho)):
+        c3 = (u * u + v * v - a2 * a2 - a3 * a3) / (2 * a2 * a3)
+        inside = np.abs(c3) <= 1.0
+        for sign in (1.0, -1.0):
+            q3 = sign * np.arccos(np.clip(c3, -1.0, 1.0))
+            q2 = np.arctan2(v, u) - np.arctan2(a3 * np.sin(q3), a2 + a3 * np.cos(q3))
+            q2 = np.angle(np.exp(1j * q2))
+            good = (inside & (q1 >= lo[0]) & (q1 <= hi[0]) & (q2 >= lo[1]) & (q2 <= hi[1])
+                    & (q3 >= lo[2]) & (q3 <= hi[2]))
+            ok |= good
+    return ok
+
+
+def _sphere_points(n: int) -> np.ndarray:
+    """n near-uniform unit vectors (Fibonacci sphere), (n, 3)."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = np.pi * (1.0 + 5.0 ** 0.5) * i
+    r = np.sqrt(1.0 - z * z)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def inscribed_radius(k: int, center: np.ndarray, palm_position: np.ndarray,
+                     palm_quaternion: np.ndarray, *, r_cap: float = 0.03,
+                     slack: float = 0.02, n: int = 400) -> float:
+    """Largest r <= r_cap (m, 0.5 mm steps) such that finger k reaches every sampled
+    point of the ball of radius r around ``center`` (spheres at r/4 .. r, n points each),
+    with joint ranges shrunk by ``slack`` rad. 0 when the centre itself is unreachable."""
+    dirs = _sphere_points(n)
+    best = 0.0
+    for r in np.arange(5e-4, r_cap + 1e-12, 5e-4):
+        pts = np.concatenate([center + s * r * dirs for s in (0.25, 0.5, 0.75, 1.0)])
+        if not finger_reachable(k, pts, palm_position, palm_quaternion, slack=slack).all():
+            break
+        best = float(r)
+    return best
+
+
+def inscribed_workspace(agent: object, robot: object, start_center: np.ndarray
+                        ) -> WorkspaceSpec:
+    """Sphere workspace around a fingertip's start centre inside its finger's reach
+    (``inscribed_radius``): an under-approximation, so planned fingertip centres are
+    reachable; for puma_hand agents (``[robot] reach = "inscribed"``)."""
+    from jaxdex.scene import WorkspaceSpec
+
+    k = int(str(agent.robot).split("/f")[1])
+    pp = getattr(robot, "palm_position", None)
+    pq = getattr(robot, "palm_quaternion", None)
+    pp = np.asarray(DEFAULT_PALM_POSITION if pp is None else pp, float)
+    pq = np.asarray(DEFAULT_PALM_QUATERNION if pq is None else pq, float)
+    r = inscribed_radius(k, np.asarray(start_center, float), pp, pq)
+    center = np.array(start_center, dtype=np.float64)
+    center.flags.writeable = False
+    return WorkspaceSpec("sphere", center, radius=max(r, 1e-4))
