@@ -48,8 +48,13 @@ def test_robot_scenes_load_with_derived_shells():
         assert 0 < ws.inner_radius < ws.radius
         assert ws.contains(s.tip_center(k))
     h = load_scene(HAND)
-    assert h.robot.palm_position.tolist() == [0.5, 0.0, 0.5]
-    assert all(a.workspace.shape == "shell" for a in h.agents)
+    assert h.robot.palm_position.tolist() == [0.5, 0.0, 0.5] and h.robot.reach == "inscribed"
+    for k, a in enumerate(h.agents):  # inscribed balls around the start fingertip centres
+        assert a.workspace.shape == "sphere" and 0.01 <= a.workspace.radius <= 0.03
+        np.testing.assert_allclose(a.workspace.center, h.tip_center(k), atol=1e-12)
+    d = _raw(HAND)
+    d["robot"]["reach"] = "shell"
+    assert all(a.workspace.shape == "shell" for a in parse_scene(d).agents)
 
 
 @pytest.mark.parametrize("path", [ARMS, HAND], ids=["arms", "hand"])
@@ -61,7 +66,7 @@ def test_robot_scene_round_trip(path):
         a, b = getattr(s.robot, key), getattr(s2.robot, key)
         assert (a is None and b is None) or np.array_equal(a, b)
     for a, b in zip(s.agents, s2.agents, strict=True):
-        assert a.robot == b.robot and a.workspace.shape == b.workspace.shape == "shell"
+        assert a.robot == b.robot and a.workspace.shape == b.workspace.shape
         np.testing.assert_allclose(a.workspace.center, b.workspace.center, atol=1e-15)
         assert (a.workspace.radius, a.workspace.inner_radius) == (
             b.workspace.radius, b.workspace.inner_radius)
@@ -116,9 +121,15 @@ def test_hand_palm_pose_validated_and_moves_the_shells():
     d["robot"]["palm_quaternion"] = [0.0, 2.0, 0.0, 0.0]
     _err(d, r"robot\.palm_quaternion = .*unit quaternion")
     d = _raw(HAND)
-    d["robot"]["palm_position"] = [0.5, 0.0, 0.6]  # palm 10 cm higher: tips out of reach
+    d["robot"].update(palm_position=[0.5, 0.0, 0.6], reach="shell")  # tips out of reach
     _err(d, r"agents\[0\]\.robot = 'puma_hand/f0': expected a robot whose reachable shell "
             r"\(centre \[0\.545, 0\.0, 0\.56\].* contains the initial fingertip centre")
+    d = _raw(HAND)
+    d["robot"]["palm_position"] = [0.5, 0.0, 0.6]
+    _err(d, r"agents\[0\]\.contact = .*reaches a ball of >= 2 mm around its start")
+    d = _raw(ARMS)
+    d["robot"]["reach"] = "inscribed"
+    _err(d, r"robot\.reach = 'inscribed': expected one of 'shell'")
 
 
 # ------------------------------------------------------------------ reachability
@@ -144,7 +155,9 @@ def test_workspace_for_contains_fk_samples_and_is_tight():
         # tight outside: within margin + 3 cm of the sampled maximum (the inner extreme is
         # rare under uniform sampling; test_shell_radii_are_extremes_of_a_refit covers it)
         assert ws.radius - r.max() < 0.04
-    h = load_scene(HAND)
+    d = _raw(HAND)
+    d["robot"]["reach"] = "shell"
+    h = parse_scene(d)
     R = Rotation.from_quat(np.roll(h.robot.palm_quaternion, -1)).as_matrix()
     for k, a in enumerate(h.agents):  # fingers: hand model FK placed at the palm pose
         name = f"hand/f{k}"
@@ -152,6 +165,33 @@ def test_workspace_for_contains_fk_samples_and_is_tight():
         tips = robot.chain_fk(name, q) @ R.T + h.robot.palm_position
         r = np.linalg.norm(tips - a.workspace.center, axis=1)
         assert r.min() >= a.workspace.inner_radius and r.max() <= a.workspace.radius
+
+
+def test_finger_reach_closed_form_against_fk_and_ik():
+    rng = np.random.default_rng(5)
+    h = load_scene(HAND)
+    pp, pq = h.robot.palm_position, h.robot.palm_quaternion
+    R = Rotation.from_quat(np.roll(pq, -1)).as_matrix()
+    for k in range(3):  # every FK point (hand model placed at the palm) is reachable
+        q = robot.sample_joints(rng, robot.chain_limits(f"hand/f{k}"), 1000)
+        tips = robot.chain_fk(f"hand/f{k}", q) @ R.T + pp
+        assert reach.finger_reachable(k, tips, pp, pq).all()
+    # and the inscribed ball of each agent is reachable by IK (torch), sampled
+    pytest.importorskip("torch")
+    from jaxdex.robots.ik import IKSolver
+
+    for k, a in enumerate(h.agents):
+        u = rng.normal(size=(12, 3))
+        u *= (a.workspace.radius * rng.random(12) ** (1 / 3) / np.linalg.norm(u, axis=1))[:, None]
+        pts = a.workspace.center + u
+        local = (pts - pp) @ R  # palm frame (= hand model world)
+        res = IKSolver(f"hand/f{k}", retries=16, seed=k).solve(local)
+        assert res.success.all() and res.residual.max() < 1e-4
+        # points 3 cm beyond the ball on the far side of the finger: closed form says no,
+        # IK agrees
+        far = local + np.array([0.0, 0.0, -0.08])
+        assert not reach.finger_reachable(k, far @ R.T + pp, pp, pq).any()
+        assert not IKSolver(f"hand/f{k}", retries=16, seed=k).solve(far).success.any()
 
 
 def test_workspace_for_api():
