@@ -1,0 +1,137 @@
+"""End-to-end robot plans (issue 7 acceptance): ``jaxdex plan`` on the two robot scenes.
+
+    .venv/bin/python benchmarks/robot_plans.py              # 2 seeds per scene (~5 min)
+    .venv/bin/python benchmarks/robot_plans.py --seeds 10   # the acceptance count
+    .venv/bin/python benchmarks/robot_plans.py --quick      # 1 seed, three_arms_box only
+
+Each run is a fresh ``jaxdex plan SCENE --seed S --chains C --steps N`` process (the
+persistent compilation cache is shared, so compile time drops after the first run of
+a scene). A run succeeds when the plan is feasible, ``jaxdex.validate`` passes on
+plan.json alone, and the IK step reports residual < 1 mm, joint limits respected and
+joint steps <= 0.1 rad between neighbouring samples. Writes
+benchmarks/results/robot_plans.csv (one row per run) and robot_plans.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime as _dt
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+SCENES = ("three_arms_box", "puma_hand_cube")
+FIELDS = ("scene", "seed", "chains", "steps", "rc", "feasible", "validation", "ik_ok",
+          "ik_max_residual_mm", "ik_max_step_rad", "limits_ok", "success", "compile_s",
+          "run_s", "ik_s", "references_s", "wall_s", "reference_duration_s", "error")
+
+
+def run_one(scene: str, seed: int, chains: int, steps: int, tmp: Path) -> dict:
+    out = tmp / f"{scene}-{seed}"
+    cmd = [sys.executable, "-m", "jaxdex.cli", "plan", str(ROOT / "configs/scenes" /
+                                                          f"{scene}.toml"),
+           "--seed", str(seed), "--chains", str(chains), "--steps", str(steps),
+           "--out", str(out), "--no-plots", "--quiet"]
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=ROOT)
+    wall = time.perf_counter() - t0
+    row = {k: "" for k in FIELDS}
+    row.update(scene=scene, seed=seed, chains=chains, steps=steps, rc=r.returncode,
+               wall_s=round(wall, 2))
+    try:
+        s = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        row["error"] = (r.stderr.strip().splitlines() or ["no summary.json"])[-1][:200]
+        row["success"] = False
+        return row
+    rob = s.get("robots") or {}
+    ik = rob.get("ik") or {}
+    row.update(feasible=s.get("feasible"), validation=(s.get("validation") or {}).get("pass"),
+               compile_s=round(float(s.get("compile_s") or 0), 2),
+               run_s=round(float(s.get("run_s") or 0), 2),
+               ik_ok=ik.get("ok"), limits_ok=ik.get("limits_ok"),
+               ik_max_residual_mm=ik.get("max_residual_m", float("nan")) * 1e3,
+               ik_max_step_rad=ik.get("max_step_rad"),
+               ik_s=round(float(rob.get("ik_s") or 0), 2),
+               references_s=round(float(rob.get("references_s") or 0), 2),
+               reference_duration_s=rob.get("duration_s"), error=rob.get("error", ""))
+    row["success"] = bool(r.returncode == 0 and row["feasible"] and row["validation"]
+                          and row["ik_ok"])
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--chains", type=int, default=64)
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--scenes", nargs="*", default=list(SCENES))
+    args = ap.parse_args(argv)
+    seeds = 1 if args.quick else args.seeds
+    scenes = ["three_arms_box"] if args.quick else args.scenes
+    t0 = time.time()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for scene in scenes:
+            for seed in range(seeds):
+                row = run_one(scene, seed, args.chains, args.steps, Path(tmp))
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    name = "robot_plans.quick" if args.quick else "robot_plans"
+    with open(RESULTS / f"{name}.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    cmd = " ".join(["benchmarks/robot_plans.py", *(argv if argv is not None else sys.argv[1:])])
+    lines = [
+        f"# robot plans end to end ({'quick' if args.quick else 'full'})", "",
+        f"- date: {_dt.datetime.now(_dt.UTC):%Y-%m-%d %H:%M} UTC",
+        f"- machine: {platform.platform()}, {os.cpu_count()} CPUs, load average {load} at "
+        "the end (shared machine: timings are noisy)",
+        f"- command: `.venv/bin/python {cmd}`",
+        f"- settings: {args.chains} chains, {args.steps} annealing steps per chain; success ="
+        " feasible and validate(plan.json) passes and IK residual < 1 mm, joint limits,"
+        " joint steps <= 0.1 rad",
+        f"- wall time: {time.time() - t0:.0f} s", "",
+        "| scene | success | feasible | validation | IK ok | max IK residual mm "
+        "| max joint step rad | median wall s | median compile s | median run s |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+
+    def med(v):
+        v = sorted(float(x) for x in v if x not in ("", None))
+        return v[len(v) // 2] if v else float("nan")
+
+    for scene in scenes:
+        rs = [r for r in rows if r["scene"] == scene]
+        n = len(rs)
+
+        def cnt(key, rs=rs):
+            return sum(1 for r in rs if r[key] is True)
+
+        res = [float(r["ik_max_residual_mm"]) for r in rs if r["ik_max_residual_mm"] != ""]
+        stp = [float(r["ik_max_step_rad"]) for r in rs if r["ik_max_step_rad"] not in ("", None)]
+        lines.append(
+            f"| {scene} | {cnt('success')}/{n} | {cnt('feasible')}/{n} | {cnt('validation')}/{n}"
+            f" | {cnt('ik_ok')}/{n} | {max(res, default=float('nan')):.3g} | "
+            f"{max(stp, default=float('nan')):.3g} | {med(r['wall_s'] for r in rs):.0f} | "
+            f"{med(r['compile_s'] for r in rs):.0f} | {med(r['run_s'] for r in rs):.0f} |")
+    lines.append("")
+    (RESULTS / f"{name}.md").write_text("\n".join(lines))
+    print((RESULTS / f"{name}.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
