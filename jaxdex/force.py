@@ -304,6 +304,20 @@ def _surface_samples(rng: np.random.Generator, shape: str, size: dict, k: int):
             np.stack([0 * th, 0 * th, sgn], 1),
         )
         return p, n
+    if shape == "disk":
+        th = rng.uniform(0, 2 * np.pi, size=k)
+        d = np.stack([np.cos(th), np.sin(th), 0 * th], 1)
+        return size["radius"] * d, d
+    if shape == "rectangle":
+        h = np.asarray(size["half_extents"], float)
+        axis = rng.integers(0, 2, size=k)
+        sign = rng.choice([-1.0, 1.0], size=k)
+        p = np.zeros((k, 3))
+        p[:, :2] = rng.uniform(-0.9, 0.9, size=(k, 2)) * h
+        p[np.arange(k), axis] = sign * h[axis]
+        n = np.zeros((k, 3))
+        n[np.arange(k), axis] = sign
+        return p, n
     raise ValueError(f"unknown shape {shape!r}")
 
 
@@ -327,8 +341,13 @@ def random_problems(
     share of them.
     Returns dict with points (count,k,3), normals (into the object), mu (count,k),
     wrench (count,6), com (count,3), f_min (count,k), mass (count,), shape (count,) str.
+
+    ``shapes=("disk", "rectangle")`` gives 2D problems in the plane z = 0 (rotation about
+    z, gravity along -y, external fx, fy, tz only; for k = 2 the com lies on the contact
+    line as in 3D). Do not mix 2D and 3D shapes in one call.
     """
     rng = np.random.default_rng(seed)
+    planar = shapes[0] in ("disk", "rectangle")
     out = {
         "points": np.zeros((count, k, 3)),
         "normals": np.zeros((count, k, 3)),
@@ -349,10 +368,16 @@ def random_problems(
             size = {"half_extents": s * rng.uniform(0.4, 1.0, 3)}
         elif shape == "cylinder":
             size = {"radius": s * rng.uniform(0.4, 1.0), "half_length": s * rng.uniform(0.4, 1.5)}
+        elif shape == "disk":
+            size = {"radius": s}
+        elif shape == "rectangle":
+            size = {"half_extents": s * rng.uniform(0.4, 1.0, 2)}
         else:
             size = {"semi_axes": s * rng.uniform(0.4, 1.0, 3)}
         p, n = _surface_samples(rng, shape, size, k)
         q = rng.normal(size=4)
+        if planar:
+            q[1:3] = 0.0
         q /= np.linalg.norm(q)
         w0, x, y, z = q
         Rm = np.array(
@@ -364,6 +389,8 @@ def random_problems(
         )
         pos = rng.uniform(-0.2, 0.2, 3)
         com_b = rng.uniform(-0.1, 0.1, 3) * s
+        if planar:
+            pos[2] = com_b[2] = 0.0
         if k == 2:  # two point contacts balance gravity only with the com on their line
             u = rng.uniform(0.3, 0.7)
             com_b = (1 - u) * p[0] + u * p[1]
@@ -372,9 +399,13 @@ def random_problems(
         out["normals"][t] = -(n @ Rm.T)
         out["com"][t] = com_b @ Rm.T + pos
         wr = np.array([0.0, 0.0, -m * g, 0.0, 0.0, 0.0])
+        if planar:
+            wr[1], wr[2] = -m * g, 0.0
         if rng.uniform() < 0.5:
             wr[:3] += rng.normal(size=3) * external * m * g / np.sqrt(3)
             wr[3:] += rng.normal(size=3) * external * m * g * s / np.sqrt(3)
+            if planar:
+                wr[2:5] = 0.0
         out["wrench"][t] = wr
         if rng.uniform() < fmin_frac:
             out["f_min"][t] = rng.uniform(0, 0.2) * m * g

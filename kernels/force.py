@@ -65,6 +65,7 @@ operation vectorises on CPU; prefer passing a big leading batch over vmapping ti
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -83,6 +84,8 @@ class RelaxedParams(NamedTuple):
     bar0, bar_end: first and last barrier weight of a cold IPM solve (normalised units;
            the optimality gap is about 2 k bar_end * scale).
     bar_warm: first barrier weight of a warm-started IPM solve.
+    penalty: IPM equilibrium penalty rho/2 ||G y + w||^2 (normalised units; the Newton
+           systems carry the ridge 1/penalty; feasible residuals end near 1/penalty).
     """
 
     rho: jax.Array | float
@@ -93,6 +96,7 @@ class RelaxedParams(NamedTuple):
     bar0: jax.Array | float
     bar_end: jax.Array | float
     bar_warm: jax.Array | float
+    penalty: jax.Array | float = 1e6
 
 
 def default_params() -> RelaxedParams:
@@ -350,17 +354,18 @@ def solve_relaxed(
         init_f, rest = rest[0], rest[1:]
     if init_u is not None:
         init_u, rest = rest[0], rest[1:]
-    rho, alpha, tol, reg, eps, bar0, bar_end, bar_warm = rest
+    rho, alpha, tol, reg, eps, bar0, bar_end, bar_warm, penalty = rest
 
-    pre = _prepare(points, normals, mu, wrench, com, f_min, slip, active, reg, planar)
     eps2 = (eps * eps) if smooth else jnp.zeros_like(eps)
     if method == "ipm":
-        z = _ipm_run(pre, init_f, bar0, bar_end, bar_warm, reg, eps2, planar, iters, dt)
-        u = jnp.zeros_like(z)
-    elif method != "admm":
+        return _ipm_solve(
+            (points, normals, mu, wrench, com, f_min, slip, active.astype(dt), penalty, eps2, reg),
+            init_f, bar0, bar_end, bar_warm, tol, eps, iters, planar, smooth, lead,
+        )
+    if method != "admm":
         raise ValueError(f"solve_relaxed: method = {method!r}: expected 'ipm' or 'admm'")
-    else:
-        z, u = _admm_run(pre, init_f, init_u, rho, alpha, eps2, planar, iters, adapt_every, dt)
+    pre = _prepare(points, normals, mu, wrench, com, f_min, slip, active, reg, planar)
+    z, u = _admm_run(pre, init_f, init_u, rho, alpha, eps2, planar, iters, adapt_every, dt)
     return _finish(pre, z, u, tol, eps, smooth, lead)
 
 
@@ -431,40 +436,6 @@ def _admm_run(pre, init_f, init_u, rho, alpha, eps2, planar, iters, adapt_every,
     return z, u
 
 
-def _ipm_run(pre, init_f, bar0, bar_end, bar_warm, reg, eps2, planar, iters, dt):
-    """Interior start point, barrier schedule and IPM; returns local forces (3,k,B)."""
-    scale = pre["scale"]
-    fm = pre["f_min"] / scale[:, None]  # (B,k)
-    ray = pre["ray"]
-    act = pre["active"]
-    if init_f is None:
-        c0 = fm + 1.0
-        y0 = jnp.stack([jnp.zeros_like(c0), jnp.zeros_like(c0), c0], -1)
-        start = bar0
-    else:
-        yl = jnp.einsum("bkji,bkj->bki", pre["R"], init_f) / scale[:, None, None]
-        yl = jnp.where(jnp.isfinite(yl), yl, 0.0)
-        delta = 1e-2 * (1.0 + _norm(yl, -1))
-        cn = jnp.maximum(yl[..., 2], fm) + delta
-        tl = _norm(yl[..., :2], -1)
-        shrink = jnp.minimum(1.0, _safe_div(0.9 * pre["mu"] * cn, tl))
-        shrink = jnp.where(tl > 0, shrink, 0.0)
-        ya = jnp.where(ray, 0.0, yl[..., 0] * shrink)
-        yb = jnp.where(ray, 0.0, yl[..., 1] * shrink)
-        y0 = jnp.stack([ya, yb, cn], -1)
-        start = bar_warm
-    if planar:
-        y0 = y0.at[..., 1].set(0.0)
-    y0 = jnp.where(act[..., None], y0, 0.0)
-    frac = jnp.linspace(0.0, 1.0, iters, dtype=dt)[:, None] if iters > 1 else jnp.ones((1, 1), dt)
-    mus = start[None] * (bar_end / start)[None] ** frac  # (T,B)
-    y = _ipm(pre, jnp.moveaxis(y0, (0, 2), (2, 0)), mus, reg, eps2, planar)
-    # ray contacts: f_local = lam d
-    lam = y[2]
-    d_t = jnp.moveaxis(pre["d_loc"], (0, 2), (2, 0))
-    return jnp.where(pre["ray"].T[None], lam[None] * d_t, y)
-
-
 def _finish(pre, z, u, tol, eps, smooth, lead):
     """Back to world forces, residual, totals; reshape to the batch shape."""
     scale = pre["scale"]
@@ -493,191 +464,467 @@ solve_relaxed_jit = jax.jit(
 )
 
 
-def _chol(S: list) -> list:
-    """Cholesky factor (nested lists of (B,) arrays) of a small SPD matrix."""
+# ---------------------------------------------------------------------------------------
+# Default method: penalty-barrier Newton, written as scalar code on batch-last arrays.
+#
+# Every quantity of one contact is a (k, B) array and every wrench row a (B,) array, so
+# the whole iteration is elementwise arithmetic that XLA fuses into a few vectorised
+# loops (no batched small-matrix dots, no padding: the static k of the call is used).
+
+_TAU = 0.95  # fraction of the way to the cone boundary a step may go
+_KAPPA = 10.0  # barrier kept >= kappa * residual while the residual is large
+
+
+class _Cfg(NamedTuple):
+    """Static configuration of the barrier Newton solve."""
+
+    planar: bool
+    smooth: bool
+
+
+def _setup(points, normals, mu, wrench, com, f_min, slip, active, planar):
+    """Validated, normalised problem data, batch last.
+
+    Inputs batch-first: points/normals/slip (B,k,3), mu/f_min/active (B,k) (active as
+    0/1 floats), wrench (B,6), com (B,3). Returns a dict: G (nv,m,k,B) columns of the
+    normalised equilibrium map (rows: force, torque / L; planar: fx, fy, tz / L) for the
+    local variables (t1, [t2], n) (ray contacts: one column G d in the last slot),
+    w (m,B) normalised wrench, per contact (k,B): mu, fm (normalised), dlen, masks
+    roll / ray / act; frames t1, t2, n and d_loc (3,k,B); rel (3,k,B); scale, L, valid (B,).
+    """
+    dt = points.dtype
+    act = active > 0.5
+    finite = (
+        jnp.all(jnp.isfinite(points), axis=(-1, -2))
+        & jnp.all(jnp.isfinite(normals), axis=(-1, -2))
+        & jnp.all(jnp.isfinite(mu), axis=-1)
+        & jnp.all(jnp.isfinite(wrench), axis=-1)
+        & jnp.all(jnp.isfinite(com), axis=-1)
+        & jnp.all(jnp.isfinite(f_min), axis=-1)
+        & jnp.all(jnp.isfinite(slip), axis=(-1, -2))
+    )
+
+    def clean(x):
+        return jnp.where(jnp.isfinite(x), x, 0.0)
+
+    P = jnp.transpose(clean(points), (2, 1, 0))  # (3,k,B)
+    n = jnp.transpose(clean(normals), (2, 1, 0))
+    S = jnp.transpose(clean(slip), (2, 1, 0))
+    mu = clean(mu).T  # (k,B)
+    fmin = clean(f_min).T
+    act = act.T
+    w = clean(wrench).T  # (6,B)
+    c = clean(com).T  # (3,B)
+    if planar:
+        n = n.at[2].set(0.0)
+        S = S.at[2].set(0.0)
+    nlen = _norm(n, 0)
+    good_n = nlen > 1e-9
+    valid = (
+        finite
+        & jnp.all(good_n | ~act, axis=0)
+        & jnp.all(mu >= 0, axis=0)
+        & jnp.all(fmin >= 0, axis=0)
+    )
+    ez = jnp.zeros_like(n).at[2].set(1.0)
+    n = jnp.where(good_n[None], n / jnp.where(good_n, nlen, 1.0)[None], ez)
+    # frames (same rule as contact_frames): t1 = normalise(h x n)
+    use_z = jnp.abs(n[2]) < 0.9
+    zero = jnp.zeros_like(n[0])
+    hx = jnp.where(use_z, -n[1], zero)
+    hy = jnp.where(use_z, n[0], -n[2])
+    hz = jnp.where(use_z, zero, n[1])
+    hl = jnp.maximum(jnp.sqrt(hx * hx + hy * hy + hz * hz), 1e-30)
+    t1 = jnp.stack([hx / hl, hy / hl, hz / hl])
+    t2 = jnp.stack(
+        [
+            n[1] * t1[2] - n[2] * t1[1],
+            n[2] * t1[0] - n[0] * t1[2],
+            n[0] * t1[1] - n[1] * t1[0],
+        ]
+    )
+    mu = jnp.maximum(mu, 0.0)
+    fm = jnp.where(act, jnp.maximum(fmin, 0.0), 0.0)
+    # sliding direction (tangential part of slip) and the ray direction d = n - mu s
+    s_t = S - jnp.sum(S * n, 0)[None] * n
+    s_len = _norm(s_t, 0)
+    slide = (s_len > 1e-9) & act
+    s_hat = s_t / jnp.where(slide, s_len, 1.0)[None]
+    s_hat = jnp.where(slide[None], s_hat, 0.0)
+    d_loc = jnp.stack(
+        [-mu * jnp.sum(s_hat * t1, 0), -mu * jnp.sum(s_hat * t2, 0), jnp.ones_like(mu)]
+    )
+    ray = act & (slide | (mu < 1e-6))
+    roll = act & ~ray
+    # length and wrench scales
+    rel = P - c[:, None, :]
+    a_f = act.astype(dt)
+    n_act = jnp.maximum(jnp.sum(a_f, 0), 1.0)
+    L = jnp.sqrt(jnp.sum(a_f * jnp.sum(rel * rel, 0), 0) / n_act)
+    L = jnp.where(L > 1e-12, L, 1.0)
+    wl = jnp.concatenate([w[:3], w[3:] / L[None]], 0)
+    scale = _norm(wl, 0) + jnp.max(fm, 0)
+    scale = jnp.where(scale > 0, scale, 1.0)
+
+    def cross(a, b):
+        return jnp.stack(
+            [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+        )
+
+    axes = (t1, t2, n)
+    cols = [jnp.concatenate([e, cross(rel, e) / L[None, None]], 0) for e in axes]  # (6,k,B)
+    rows = [0, 1, 5] if planar else list(range(6))
+    cols = [col[jnp.array(rows)] for col in cols]
+    g_ray = sum(d_loc[j][None] * cols[j] for j in range(3))
+    slots = [0, 2] if planar else [0, 1, 2]
+    G = []
+    for v, j in enumerate(slots):
+        col = cols[j]
+        if v == len(slots) - 1:
+            col = jnp.where(ray[None], g_ray, col)
+        else:
+            col = jnp.where(ray[None], 0.0, col)
+        G.append(jnp.where(act[None], col, 0.0))
+    return dict(
+        G=jnp.stack(G),
+        w=wl[jnp.array(rows)] / scale[None],
+        mu=mu,
+        fm=fm / scale[None],
+        dlen=_norm(d_loc, 0),
+        roll=roll,
+        ray=ray,
+        act=act,
+        t1=t1,
+        t2=t2,
+        n=n,
+        d_loc=d_loc,
+        rel=rel,
+        wraw=w,
+        scale=scale,
+        L=L,
+        valid=valid,
+    )
+
+
+def _chol_l(S: list, floor: list) -> tuple[list, list]:
+    """Unrolled Cholesky of a small SPD matrix (nested lists); returns factor, 1/diag."""
     n = len(S)
     Lm = [[None] * n for _ in range(n)]
+    inv = [None] * n
     for i in range(n):
         for j in range(i + 1):
             acc = S[i][j]
             for m in range(j):
                 acc = acc - Lm[i][m] * Lm[j][m]
             if i == j:
-                Lm[i][i] = jnp.sqrt(jnp.maximum(acc, 1e-12 * jnp.abs(S[i][i]) + 1e-300))
+                d = jnp.sqrt(jnp.maximum(acc, floor[i]))
+                Lm[i][i] = d
+                inv[i] = 1.0 / d
             else:
-                Lm[i][j] = acc / Lm[j][j]
-    return Lm
+                Lm[i][j] = acc * inv[j]
+    return Lm, inv
 
 
-def _chol_apply(Lm: list, v: list) -> list:
-    """Solve L L^T x = v given the factor from ``_chol``."""
-    n = len(v)
-    y = []
-    for i in range(n):
-        acc = v[i]
+def _fwd_sub(Lm: list, inv: list, b: list) -> list:
+    """Solve L x = b."""
+    x = []
+    for i in range(len(b)):
+        acc = b[i]
         for m in range(i):
-            acc = acc - Lm[i][m] * y[m]
-        y.append(acc / Lm[i][i])
-    x = [None] * n
-    for i in reversed(range(n)):
-        acc = y[i]
-        for m in range(i + 1, n):
-            acc = acc - Lm[m][i] * x[m]
-        x[i] = acc / Lm[i][i]
+            acc = acc - Lm[i][m] * x[m]
+        x.append(acc * inv[i])
     return x
 
 
-def _chol_solve(S: list, v: list) -> list:
-    """Solve S x = v for a small SPD matrix given as nested lists of (B,) arrays."""
-    return _chol_apply(_chol(S), v)
+def _bwd_sub(Lm: list, inv: list, b: list) -> list:
+    """Solve L^T x = b."""
+    n = len(b)
+    x = [None] * n
+    for i in reversed(range(n)):
+        acc = b[i]
+        for m in range(i + 1, n):
+            acc = acc - Lm[m][i] * x[m]
+        x[i] = acc * inv[i]
+    return x
 
 
-def _ipm(pre, z0, mus, reg, eps2, planar):
-    """Infeasible-start barrier Newton method; z0 (3,k,B) strictly interior, normalised.
+def _resid(G, w, Y):
+    """Normalised equilibrium residual rows [(B,)] of the local variables Y [(k,B)]."""
+    nv, m = G.shape[0], G.shape[1]
+    return [w[r] + _ksum(sum(G[v, r] * Y[v] for v in range(nv))) for r in range(m)]
 
-    Per contact (local frame): rolling y = (a, b, c) with barrier
-    -mu log(m^2 c^2 - a^2 - b^2) - mu log(c - f_min); ray (sliding, or mu = 0) y = (0,0,lam)
-    with f = lam d and barrier -mu log(lam - f_min); objective sum ||f_i||. mus (T, B):
-    barrier weights per Newton step. Returns final y (3,k,B).
+
+def _pull(pre, Y, margin):
+    """Scale tangential parts so that |t| <= margin * mu * c on rolling contacts."""
+    T, c = Y[:-1], Y[-1]
+    tl2 = sum(t * t for t in T)
+    lim = margin * pre["mu"] * c
+    over = pre["roll"] & (tl2 > lim * lim)
+    pull = jnp.where(over, lim / jnp.sqrt(jnp.where(over, tl2, 1.0)), 1.0)
+    return [t * pull for t in T] + [c]
+
+
+def _ksum(x):
+    """Sum over the leading (contact) axis as unrolled adds (no reduction loop)."""
+    return functools.reduce(jnp.add, [x[i] for i in range(x.shape[0])])
+
+
+def _kmin(x):
+    return functools.reduce(jnp.minimum, [x[i] for i in range(x.shape[0])])
+
+
+def _kmax(x):
+    return functools.reduce(jnp.maximum, [x[i] for i in range(x.shape[0])])
+
+
+def _newton(pre, y0, bars, cpl, rho, eps2, reg, correct=True):
+    """Penalty-barrier Newton iterations from y0 (nv,k,B); bars (T,B), cpl (T,) 0/1.
+
+    Minimises, per problem, sum_i [||y_i|| - bar log(mu^2 c^2 - |t|^2) - bar log(c - f_min)]
+    + rho/2 ||G y + w||^2 (ray contacts: lam |d| - bar log(lam - f_min)), one damped Newton
+    step per barrier weight; the Newton system is solved through the per-contact blocks
+    and the m x m Schur complement (ridge 1/rho). cpl = 1 keeps the barrier weight at
+    least kappa * residual (central path while infeasible).
     """
-    G = jnp.moveaxis(pre["Gray"], 0, -1)  # (k,3,6,B)
-    w = pre["w"].T / pre["scale"][None]  # (6,B)
-    mu = pre["mu"].T  # (k,B)
-    fm = (pre["f_min"] / pre["scale"][:, None]).T
-    ray = pre["ray"].T
-    act = pre["active"].T
-    dlen = pre["dlen"].T
-    roll = act & ~ray
+    G, w = pre["G"], pre["w"]
+    nv, m = G.shape[0], G.shape[1]
+    mu, fm, dlen = pre["mu"], pre["fm"], pre["dlen"]
+    roll, ray, act = pre["roll"], pre["ray"], pre["act"]
+    dt = mu.dtype
+    eps = jnp.finfo(dt).eps
+    tiny = jnp.finfo(dt).tiny
+    margin = 1.0 - 1000.0 * eps
     mu2 = mu * mu
-    tr = jnp.sum(G * G, axis=(0, 1, 2))  # trace of G G^T, (B,)
-    ridge = reg * tr / 6.0 + 1e-30
+    ridge = 1.0 / rho
     one = jnp.ones_like(mu)
-    zero = jnp.zeros_like(mu)
-    GG = jnp.einsum("kjrb,kjsb->rsb", G, G)
-    Lgg = _chol([[GG[i, j] + (ridge if i == j else 0.0) for j in range(6)] for i in range(6)])
+    # G G^T (regularised, factored once) for the exact linearised-equilibrium correction
+    GG = [[_ksum(sum(G[v, i] * G[v, j] for v in range(nv))) for j in range(m)]
+          for i in range(m)]
+    tr = sum(GG[i][i] for i in range(m))
+    dreg = (jnp.maximum(reg, jnp.sqrt(eps)) * tr / m + tiny)
+    for i in range(m):
+        GG[i][i] = GG[i][i] + dreg
+    Lg, ig = _chol_l(GG, [10.0 * eps * GG[i][i] + tiny for i in range(m)])
 
-    margin = 1.0 - 100.0 * jnp.sqrt(jnp.finfo(mu.dtype).eps)
-
-    def qfun(a, b, c):
-        t = jnp.sqrt(a * a + b * b)
-        return (mu * c - t) * (mu * c + t)
-
-    kappa = 10.0
-
-    def step(y, bar):
-        a, b, c = y[0], y[1], y[2]
-        # keep strictly inside the cone in floating point: |t| <= margin * mu * c
-        tl = jnp.sqrt(a * a + b * b)
-        pull = jnp.where(roll & (tl > margin * mu * c), _safe_div(margin * mu * c, tl), 1.0)
-        a, b = a * pull, b * pull
-        y = jnp.stack([a, b, c])
-        # rolling: objective ||y|| + barriers
-        nrm = jnp.sqrt(a * a + b * b + c * c + eps2 + 1e-300)
-        ya, yb, yc = a / nrm, b / nrm, c / nrm
-        r = jnp.einsum("kjrb,jkb->rb", G, y) + w
-        bar = jnp.maximum(bar, kappa * _norm(r, 0))  # stay central while infeasible
-        q = qfun(a, b, c)
-        q = jnp.where(roll, q, 1.0)
-        s = c - fm
-        s = jnp.where(act, s, 1.0)
-        qa, qb, qc = -2 * a, -2 * b, 2 * mu2 * c
+    def body(y, xs):
+        bar, c_on = xs
+        Y = _pull(pre, [y[v] for v in range(nv)], margin)
+        T, c = Y[:-1], Y[-1]
+        r = _resid(G, w, Y)
+        rn = jnp.sqrt(sum(x * x for x in r))
+        bar = jnp.where(c_on > 0, jnp.maximum(bar, _KAPPA * rn), bar)
+        # per-contact gradient and Hessian
+        tl2 = sum(t * t for t in T)
+        nrm = jnp.sqrt(tl2 + c * c + eps2 + tiny)
+        inv_n = 1.0 / nrm
+        u = [x * inv_n for x in Y]
+        q = jnp.where(roll, mu2 * c * c - tl2, 1.0)
+        s = jnp.where(act, c - fm, 1.0)
         bq = bar / q
-        g_a = ya - bq * qa
-        g_b = yb - bq * qb
-        g_c = yc - bq * qc - bar / s
-        h_aa = (1 - ya * ya) / nrm + bq * (qa * qa / q + 2)
-        h_bb = (1 - yb * yb) / nrm + bq * (qb * qb / q + 2)
-        h_cc = (1 - yc * yc) / nrm + bq * (qc * qc / q - 2 * mu2) + bar / (s * s)
-        h_ab = -ya * yb / nrm + bq * qa * qb / q
-        h_ac = -ya * yc / nrm + bq * qa * qc / q
-        h_bc = -yb * yc / nrm + bq * qb * qc / q
-        # ray: y = (0, 0, lam), objective lam |d|
-        g_a = jnp.where(roll, g_a, 0.0)
-        g_b = jnp.where(roll, g_b, 0.0)
-        g_c = jnp.where(roll, g_c, jnp.where(ray, dlen - bar / s, 0.0))
-        h_aa = jnp.where(roll, h_aa, one)
-        h_bb = jnp.where(roll, h_bb, one)
-        h_cc = jnp.where(roll, h_cc, jnp.where(ray, bar / (s * s), one))
-        h_ab = jnp.where(roll, h_ab, zero)
-        h_ac = jnp.where(roll, h_ac, zero)
-        h_bc = jnp.where(roll, h_bc, zero)
-        # inverse of the 3x3 blocks (adjugate of the Jacobi-scaled block)
-        da_, db_, dc_ = (1.0 / jnp.sqrt(jnp.maximum(h, 1e-300)) for h in (h_aa, h_bb, h_cc))
-        h_ab, h_ac, h_bc = h_ab * da_ * db_, h_ac * da_ * dc_, h_bc * db_ * dc_
-        h_aa = h_bb = h_cc = one
-        c_aa = h_bb * h_cc - h_bc * h_bc
-        c_ab = h_ac * h_bc - h_ab * h_cc
-        c_ac = h_ab * h_bc - h_ac * h_bb
-        c_bb = h_aa * h_cc - h_ac * h_ac
-        c_bc = h_ab * h_ac - h_aa * h_bc
-        c_cc = h_aa * h_bb - h_ab * h_ab
-        det = h_aa * c_aa + h_ab * c_ab + h_ac * c_ac
-        det = jnp.where(det > 0, det, 1e-30)
-        Hi = [[c_aa, c_ab, c_ac], [c_ab, c_bb, c_bc], [c_ac, c_bc, c_cc]]
-        dd_ = (da_, db_, dc_)
-        Hi = [[Hi[i][j] / det * dd_[i] * dd_[j] for j in range(3)] for i in range(3)]
-        gv = [g_a, g_b, g_c]
-        # U = G H^-1 per contact (k, 3 local, 6, B): U[:, j] = sum_l Hi[j][l] G[:, l]
-        U = jnp.stack([sum(Hi[j][m][:, None] * G[:, m] for m in range(3)) for j in range(3)], 1)
-        Sm = jnp.einsum("kjrb,kjsb->rsb", U, G)
-        r = jnp.einsum("kjrb,jkb->rb", G, y) + w
-        Hg = jnp.stack([sum(Hi[j][m] * gv[m] for m in range(3)) for j in range(3)])  # (3,k,B)
-        v = r - jnp.einsum("kjrb,jkb->rb", G, Hg)
-        Sl = [[Sm[i, j] + (ridge if i == j else 0.0) for j in range(6)] for i in range(6)]
-        nu = jnp.stack(_chol_solve(Sl, [v[i] for i in range(6)]))  # (6,B)
-        Gnu = jnp.einsum("kjrb,rb->jkb", G, nu)  # (3,k,B)
-        t = gv[0] + Gnu[0], gv[1] + Gnu[1], gv[2] + Gnu[2]
-        dy = -jnp.stack([sum(Hi[j][m] * t[m] for m in range(3)) for j in range(3)])
-        if planar:
-            dy = dy.at[1].set(0.0)
-        # exact linearised equilibrium: dy -= G^T (G G^T)^-1 (G dy + r)
-        e = jnp.einsum("kjrb,jkb->rb", G, dy) + r
-        corr = jnp.stack(_chol_apply(Lgg, [e[i] for i in range(6)]))
-        dy = dy - jnp.einsum("kjrb,rb->jkb", G, corr)
-        dy = jnp.where(act[None], dy, 0.0)
-        if planar:
-            dy = dy.at[1].set(0.0)
-        da, db, dc = dy[0], dy[1], dy[2]
+        bs = bar / s
+        dq = [-2.0 * t for t in T] + [2.0 * mu2 * c]
+        d2q = [-2.0] * (nv - 1) + [2.0 * mu2]
+        g, H = [], [[None] * nv for _ in range(nv)]
+        for a in range(nv):
+            ga = u[a] - bq * dq[a]
+            if a == nv - 1:
+                ga = ga - bs
+                ga = jnp.where(roll, ga, jnp.where(ray, dlen - bs, 0.0))
+            else:
+                ga = jnp.where(roll, ga, 0.0)
+            g.append(ga)
+            for b in range(a + 1):
+                h = -u[a] * u[b] * inv_n + bq * dq[a] * dq[b] / q
+                if a == b:
+                    h = h + inv_n - bq * d2q[a]
+                if a == b == nv - 1:
+                    h = h + bs / s
+                    h = jnp.where(roll, h, jnp.where(ray, bs / s, one))
+                elif a == b:
+                    h = jnp.where(roll, h, one)
+                else:
+                    h = jnp.where(roll, h, 0.0)
+                H[a][b] = H[b][a] = h
+        # Jacobi-scaled Cholesky of each block: H = D^-1 Lc Lc^T D^-1
+        D = [jax.lax.rsqrt(jnp.maximum(H[a][a], tiny)) for a in range(nv)]
+        Hs = [[H[a][b] * D[a] * D[b] for b in range(nv)] for a in range(nv)]
+        Lc, ic = _chol_l(Hs, [10.0 * eps] * nv)
+        # W rows: Lc^-1 D G^T (one list of nv (k,B) arrays per wrench row); h = Lc^-1 D g
+        W = [_fwd_sub(Lc, ic, [D[v] * G[v, row] for v in range(nv)]) for row in range(m)]
+        hv = _fwd_sub(Lc, ic, [D[v] * g[v] for v in range(nv)])
+        Sm = [[None] * m for _ in range(m)]
+        for i in range(m):
+            for j in range(i + 1):
+                Sm[i][j] = Sm[j][i] = _ksum(sum(W[i][v] * W[j][v] for v in range(nv)))
+        e = [r[i] - _ksum(sum(W[i][v] * hv[v] for v in range(nv))) for i in range(m)]
+        for i in range(m):
+            Sm[i][i] = Sm[i][i] + ridge
+        Ls, il = _chol_l(Sm, [10.0 * eps * Sm[i][i] + tiny for i in range(m)])
+        nu = _bwd_sub(Ls, il, _fwd_sub(Ls, il, e))
+        z = [hv[v] + sum(W[i][v] * nu[i] for i in range(m)) for v in range(nv)]
+        x = _bwd_sub(Lc, ic, z)
+        dy = [jnp.where(act, -D[v] * x[v], 0.0) for v in range(nv)]
+        if correct:  # dy -= G^T (G G^T)^-1 (G dy + r): a full step then meets G y = -w
+            ec = _resid(G, r, dy)
+            cr = _bwd_sub(Lg, ig, _fwd_sub(Lg, ig, ec))
+            dy = [dy[v] - sum(G[v, i] * cr[i] for i in range(m)) for v in range(nv)]
         # largest step keeping q > 0 and s > 0
-        A = mu2 * dc * dc - da * da - db * db
-        Bq = 2 * (mu2 * c * dc - a * da - b * db)
-        C = jnp.where(roll, qfun(a, b, c), 1.0)
-        disc = Bq * Bq - 4 * A * C
+        dT, dc = dy[:-1], dy[-1]
+        A = mu2 * dc * dc - sum(t * t for t in dT)
+        Bq = 2.0 * (mu2 * c * dc - sum(t * dt_ for t, dt_ in zip(T, dT, strict=True)))
+        C = q
+        disc = Bq * Bq - 4.0 * A * C
         sq = jnp.sqrt(jnp.maximum(disc, 0.0))
-        # roots of A t^2 + B t + C (C > 0): stable forms
         qq = -0.5 * (Bq + jnp.where(Bq >= 0, sq, -sq))
+        big = jnp.full_like(A, 1e30)
         r1 = _safe_div(qq, A)
         r2 = _safe_div(C, qq)
-        big = jnp.full_like(r1, 1e30)
         pos1 = jnp.where((r1 > 0) & (disc >= 0), r1, big)
         pos2 = jnp.where((r2 > 0) & (disc >= 0), r2, big)
-        lin = jnp.where((A == 0) & (Bq < 0), -C / jnp.where(Bq < 0, Bq, -1.0), big)
+        lin = jnp.where(Bq < 0, C / jnp.where(Bq < 0, -Bq, 1.0), big)
         t_q = jnp.where(A == 0, lin, jnp.minimum(pos1, pos2))
         t_q = jnp.where(roll, t_q, big)
-        t_s = jnp.where(dc < 0, s / jnp.where(dc < 0, -dc, 1.0), big)
-        t_s = jnp.where(act, t_s, big)
-        tmax = jnp.min(jnp.minimum(t_q, t_s), axis=0)  # (B,)
-        # at most a 10x growth per step (bounded iterates on infeasible problems)
-        ynorm = jnp.max(jnp.abs(y), axis=(0, 1))
-        dnorm = jnp.max(jnp.abs(dy), axis=(0, 1))
-        tgrow = _safe_div(10.0 * (1.0 + ynorm), dnorm)
-        tgrow = jnp.where(dnorm > 0, tgrow, 1.0)
-        alpha = jnp.minimum(jnp.minimum(1.0, 0.95 * tmax), tgrow)
-        # safeguard: the equilibrium residual must not grow (inexact Newton systems)
-        rn = _norm(r, 0)
-        slack = 1e4 * jnp.finfo(y.dtype).eps * (1.0 + ynorm + jnp.max(jnp.abs(w), axis=0))
-        y_new = y
-        for frac in (0.0625, 0.25, 1.0):  # the largest acceptable step wins
-            yc = y + (frac * alpha)[None, None] * dy
-            rc = _norm(jnp.einsum("kjrb,jkb->rb", G, yc) + w, 0)
-            bound = jnp.maximum(rn * (1.0 - 0.05 * frac * alpha), slack)
-            inside = jnp.where(roll, qfun(yc[0], yc[1], yc[2]) > 0, True) & (
-                jnp.where(act, yc[2] - fm > 0, True)
-            )
-            ok = jnp.all(jnp.isfinite(yc), axis=(0, 1)) & (rc <= bound) & jnp.all(inside, 0)
-            y_new = jnp.where(ok[None, None], yc, y_new)
-        y = jnp.where(act[None], y_new, 0.0)
-        return y, None
+        t_s = jnp.where(act & (dc < 0), s / jnp.where(dc < 0, -dc, 1.0), big)
+        tmax = _kmin(jnp.minimum(t_q, t_s))  # (B,)
+        ynorm = _kmax(jnp.stack([jnp.abs(v) for v in Y]).reshape(-1, mu.shape[-1]))
+        dnorm = _kmax(jnp.stack([jnp.abs(v) for v in dy]).reshape(-1, mu.shape[-1]))
+        tgrow = jnp.where(dnorm > 0, 10.0 * (1.0 + ynorm) / jnp.maximum(dnorm, tiny), 1.0)
+        alpha = jnp.minimum(jnp.minimum(1.0, _TAU * tmax), tgrow)
+        y_new = jnp.stack([Y[v] + alpha * dy[v] for v in range(nv)])
+        ok = functools.reduce(jnp.logical_and, list(jnp.isfinite(y_new).reshape(-1, mu.shape[-1])))
+        y_new = jnp.where(ok, y_new, jnp.stack(Y))
+        return y_new, None
 
-    y, _ = lax.scan(step, z0, mus)
-    return y
+    y, _ = lax.scan(body, y0, (bars, cpl))
+    Y = _pull(pre, [y[v] for v in range(nv)], margin)
+    Y[-1] = jnp.where(act, jnp.maximum(Y[-1], fm), 0.0)
+    return jnp.stack(Y)
+
+
+def _phi(cfg, y, theta, bar):
+    """Penalty-barrier objective per problem (B,) at local variables y (nv,k,B).
+
+    Unused variable slots (released contacts, tangents of ray contacts) get 0.5 y^2 so
+    that the Hessian is regular; they are zero at the solution.
+    """
+    pre = _setup(*theta[:8], cfg.planar)
+    rho, eps2 = theta[8], theta[9]
+    nv = y.shape[0]
+    Y = [y[v] for v in range(nv)]
+    T, c = Y[:-1], Y[-1]
+    r = _resid(pre["G"], pre["w"], Y)
+    roll, ray, act = pre["roll"], pre["ray"], pre["act"]
+    tl2 = sum(t * t for t in T)
+    q = jnp.where(roll, pre["mu"] ** 2 * c * c - tl2, 1.0)
+    s = jnp.where(act, c - pre["fm"], 1.0)
+    lq = jnp.log(jnp.where(q > 0, q, 1.0))
+    ls = jnp.log(jnp.where(s > 0, s, 1.0))
+    f_roll = _norm(jnp.stack(Y), 0, eps2) - bar * (lq + ls)
+    f_ray = c * pre["dlen"] - bar * ls + 0.5 * tl2
+    f_off = 0.5 * (tl2 + c * c)
+    per = jnp.where(roll, f_roll, jnp.where(ray, f_ray, f_off))
+    return jnp.sum(per, 0) + 0.5 * rho * sum(x * x for x in r)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _ystar(cfg, theta, y0, bars, cpl):
+    """Local normalised solution y (nv,k,B); gradients by implicit differentiation."""
+    return _ystar_fwd(cfg, theta, y0, bars, cpl)[0]
+
+
+def _ystar_fwd(cfg, theta, y0, bars, cpl):
+    pre = _setup(*theta[:8], cfg.planar)
+    y = _newton(pre, y0, bars, cpl, theta[8], theta[9], theta[10])
+    r = _resid(pre["G"], pre["w"], [y[v] for v in range(y.shape[0])])
+    rn = jnp.sqrt(sum(x * x for x in r))
+    bar = jnp.where(cpl[-1] > 0, jnp.maximum(bars[-1], _KAPPA * rn), bars[-1])
+    return y, (theta, y, bar, bars, cpl)
+
+
+def _ystar_bwd(cfg, res, ybar):
+    theta, y, bar, bars, cpl = res
+    nv, k, B = y.shape
+    n = nv * k
+
+    def grad_y(yy, th):
+        return jax.grad(lambda v: jnp.sum(_phi(cfg, v, th, bar)))(yy)
+
+    basis = jnp.broadcast_to(jnp.eye(n, dtype=y.dtype).reshape(n, nv, k, 1), (n, nv, k, B))
+    cols = jax.vmap(lambda e: jax.jvp(lambda v: grad_y(v, theta), (y,), (e,))[1])(basis)
+    Hm = jnp.transpose(cols.reshape(n, n, B), (2, 1, 0))  # (B, n, n)
+    a = jnp.linalg.solve(Hm, ybar.reshape(n, B).T[..., None])[..., 0]  # (B, n)
+    a = a.T.reshape(nv, k, B)
+    _, vjp = jax.vjp(lambda th: grad_y(y, th), theta)
+    (tbar,) = vjp(-a)
+    return tbar, jnp.zeros_like(y), jnp.zeros_like(bars), jnp.zeros_like(cpl)
+
+
+
+_ystar.defvjp(_ystar_fwd, _ystar_bwd)
+
+
+def _ipm_solve(theta, init_f, bar0, bar_end, bar_warm, tol, eps, iters, planar, smooth, lead):
+    """Barrier Newton solve of flattened problems (batch-first theta); RelaxedResult."""
+    cfg = _Cfg(bool(planar), bool(smooth))
+    dt = theta[0].dtype
+    pre0 = _setup(*jax.lax.stop_gradient(theta[:8]), cfg.planar)
+    nv = pre0["G"].shape[0]
+    act, fm, scale = pre0["act"], pre0["fm"], pre0["scale"]
+    if init_f is None:
+        y0 = [jnp.zeros_like(fm)] * (nv - 1) + [fm + 1.0]
+        start = bar0
+    else:
+        f = jnp.transpose(jax.lax.stop_gradient(init_f), (2, 1, 0)) / scale[None, None]
+        f = jnp.where(jnp.isfinite(f), f, 0.0)
+        axes = [pre0["t1"], pre0["n"]] if cfg.planar else [pre0["t1"], pre0["t2"], pre0["n"]]
+        yl = [jnp.sum(f * e, 0) for e in axes]
+        delta = 1e-2 * (1.0 + jnp.sqrt(sum(x * x for x in yl)))
+        cn = jnp.maximum(yl[-1], fm) + delta
+        tl = jnp.sqrt(sum(x * x for x in yl[:-1]))
+        shrink = jnp.where(tl > 0, jnp.minimum(1.0, _safe_div(0.9 * pre0["mu"] * cn, tl)), 0.0)
+        shrink = jnp.where(pre0["ray"], 0.0, shrink)
+        y0 = [x * shrink for x in yl[:-1]] + [cn]
+        start = bar_warm
+    y0 = jnp.stack([jnp.where(act, x, 0.0) for x in y0])
+    hold = max(1, iters // 4) if smooth else 0
+    n_s = iters - hold
+    frac = jnp.linspace(0.0, 1.0, n_s, dtype=dt) if n_s > 1 else jnp.ones((n_s,), dt)
+    frac = jnp.concatenate([frac, jnp.ones((hold,), dt)])
+    bars = start[None] * (bar_end / start)[None] ** frac[:, None]  # (T,B)
+    cpl = (jnp.arange(iters) < n_s).astype(dt)
+    y = _ystar(cfg, theta, y0, bars, cpl)
+    pre = _setup(*theta[:8], cfg.planar)
+    # local forces (3 components, newtons) -> world
+    if cfg.planar:
+        fl = [y[0], jnp.zeros_like(y[0]), y[1]]
+    else:
+        fl = [y[0], y[1], y[2]]
+    lam = fl[2]
+    fl = [jnp.where(pre["ray"], lam * pre["d_loc"][j], fl[j]) for j in range(3)]
+    sc = pre["scale"]
+    F = (fl[0][None] * pre["t1"] + fl[1][None] * pre["t2"] + fl[2][None] * pre["n"]) * sc
+    valid = pre["valid"]
+    F = jnp.where(valid[None, None] & pre["act"][None], F, 0.0)  # (3,k,B)
+    rel = pre["rel"]
+    tq = jnp.stack(
+        [
+            rel[1] * F[2] - rel[2] * F[1],
+            rel[2] * F[0] - rel[0] * F[2],
+            rel[0] * F[1] - rel[1] * F[0],
+        ]
+    )
+    w = pre["wraw"]
+    res_v = jnp.concatenate([jnp.sum(F, 1) + w[:3], (jnp.sum(tq, 1) + w[3:]) / pre["L"][None]])
+    e2 = (eps * sc) ** 2 if smooth else jnp.zeros_like(sc)
+    residual = jnp.where(valid, _norm(res_v, 0, e2), sc)
+    if smooth:
+        total = jnp.sum(_norm(F, 0, e2[None]) - jnp.sqrt(e2)[None], 0)
+    else:
+        total = jnp.sum(_norm(F, 0), 0)
+    rel_r = residual / sc
+    feasible = valid & (rel_r <= tol)
+    forces = jnp.transpose(F, (2, 1, 0))
+    out = RelaxedResult(
+        residual, forces, total, feasible, rel_r, sc, jnp.zeros_like(forces)
+    )
+    return jax.tree.map(lambda a: a.reshape(lead + a.shape[1:]), out)
