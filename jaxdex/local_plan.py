@@ -112,7 +112,7 @@ def exact_phases(problem: Problem, bd: dict[str, np.ndarray]) -> tuple[np.ndarra
     from jaxdex.force import solve_exact
 
     a = problem.arrays
-    mu = np.asarray(a.mu, np.float64)
+    mu = np.asarray([float(ag.mu) for ag in problem.scene.agents])  # the scene's, no margin
     f_min = np.asarray(a.f_min, np.float64)
     feas, forces, total, status = [], [], [], []
     for j in range(problem.static.n + 1):

@@ -20,6 +20,14 @@ over the n phases j = 1..n (phase 0, the start state, does not depend on V):
 - d_i = distance (body frame) of agent i's final contact to its goal contact (only with goal
   contacts, else the weight is 0).
 
+Kinematics: fingertips are spheres (disks in 2D), so the contact point on the object
+evolves independently of the fingertip coordinates and psi (``montana.rollout_object``:
+exact closed form on flat faces, RK4 on curved ones); the fingertip orientation is only
+needed for outputs (:func:`tip_quaternions`, used by :func:`breakdown`). Released agents
+(``arr.active`` = 0 at a phase end) exert no force, do not move on the object and have no
+collision or workspace terms; pseudo-agent (obstacle) contacts ``arr.pseudo_*`` join every
+force solve when ``static.n_pseudo`` > 0 (see ``jaxdex.problem.with_contacts``).
+
 Terms are evaluated at the phase ends (not between them). The object follows its
 prescribed path, so object-obstacle contact is not a term here (the global planner prunes
 such paths). A NaN energy is +inf.
