@@ -11,6 +11,8 @@ Channels (topic -> schema name):
 - ``/tf`` -> ``foxglove.FrameTransform``: per phase, ``world -> object`` and
   ``world -> tip/<agent>``.
 - ``/plan/phase`` -> ``jaxdex.PlanPhase``: per phase numbers (t, ok, force magnitudes).
+- ``/robot/joint_states`` -> ``foxglove.JointStates``: robot scenes only, the MSRS-timed
+  joint references (``McapLog.log_joint_states``, called by ``jaxdex.robots.outputs``).
 
 Messages carry Foxglove timestamps ``{sec, nsec}``; JSON never holds NaN (non-finite
 numbers become null). The file is written unchunked and flushed after every call, and

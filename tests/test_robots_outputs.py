@@ -354,3 +354,25 @@ def test_plan_cli_writes_robot_outputs(tmp_path):
     assert info["ik"]["max_residual_m"] < 1e-3 and info["ik"]["limits_ok"]
     rows = (out / "references.csv").read_text().splitlines()
     assert len(rows) > 10 and rows[0].startswith("t,lambda,arm0_q1")
+
+
+def test_committed_fig3_plan_joints_reach_its_fingertips(tmp_path):
+    """The plan behind paper_figs/fig3: its IK joints put the balls on the planned centres
+    (MuJoCo FK), inside the joint ranges; the figure script draws it."""
+    plan = json.loads((ROOT / "paper_figs/data/three_arms_box_plan.json").read_text())
+    assert plan["scene"] == "three_arms_box" and plan["feasible"]
+    m = robot.load_model("three_arms")
+    for ph in plan["phases"]:
+        q = np.concatenate([ph["joints"][f"arm{k}"] for k in range(3)])
+        assert np.all((q >= m.jnt_range[:18, 0]) & (q <= m.jnt_range[:18, 1]))
+        T, _ = robot.mujoco_site_poses(m, q[None], tuple(f"arm{k}_tip" for k in range(3)))
+        want = np.array([a["fingertip_center"] for a in ph["agents"]])
+        np.testing.assert_allclose(T[0, :, :3, 3], want, atol=1e-3)
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "fig3", ROOT / "paper_figs/fig3_cooperating_arms.py")
+    fig3 = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fig3)
+    assert fig3.main(tmp_path) == 0
+    assert (tmp_path / "fig3_cooperating_arms.png").stat().st_size > 20_000
