@@ -85,6 +85,16 @@ def register(subparsers: Any) -> None:
                         "before/after in summary.json")
     p.add_argument("--polish-steps", type=positive_int, default=None, metavar="N",
                    help="optax steps of --polish (default: jaxdex.polish's)")
+    p.add_argument("--planner", choices=("auto", "local", "global"), default="auto",
+                   help="local (annealing), global (A* with relocation and pseudo-agents; "
+                        "jaxdex.global_plan) or auto: global when the goal is far and the "
+                        "carried grasp cannot reach it")
+    p.add_argument("--no-relocation", action="store_true",
+                   help="global planner: no contact relocation (ablation)")
+    p.add_argument("--no-pseudo-agents", action="store_true",
+                   help="global planner: obstacles are not contacts (ablation)")
+    p.add_argument("--time-limit", type=positive_float, default=None, metavar="S",
+                   help="global planner: search time limit in seconds (default 600)")
     p.set_defaults(func=run)
 
 
@@ -162,6 +172,10 @@ def run(args: argparse.Namespace) -> int:
     scene_bytes = scene_path.read_bytes()
     out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-{args.seed}"
     check_out_dir(out, args.force)
+    from jaxdex import global_plan
+
+    if args.planner == "global" or (args.planner == "auto" and global_plan.needs_global(scene)):
+        return global_plan.run_command(args, scene, scene_path, out, t_start)
     chains = 1 if args.mode == "single" else args.chains
     if args.mode == "tempering" and chains % TEMPERING_REPLICAS:
         raise user_error("", "--chains", chains,

@@ -47,7 +47,6 @@ from typing import Any
 
 import numpy as np
 
-from jaxdex.force import solve_exact
 from jaxdex.kernels import shapes
 
 POSE_DECIMALS = 7  # node keys: positions rounded to 0.1 um, quaternions to 1e-7
@@ -157,6 +156,9 @@ class GlobalOptions:
     (boxes, rectangles) or rays (other shapes, ``grid**2`` in 3D, ``4*grid`` in 2D), over
     the fraction ``extent`` of each half side;
     relocation / obstacles_as_contacts: the two extensions (off = ablation);
+    relocation_top: feasible landings kept per agent and node, best first by a lookahead
+    rank (how many greedy steps toward the goal keep the fingertip in its workspace);
+    None keeps all (complete on the lattice, but the search grows quickly);
     clearance (m): fingertip clearance while travelling (default 0.5 radius);
     w_energy, w_reloc: cost weights (metres per energy unit; metres per relocation,
     times the scene's Krel); epsilon: heuristic inflation (1 = A*);
@@ -170,6 +172,7 @@ class GlobalOptions:
     grid: int = 3
     extent: float = 0.75
     relocation: bool = True
+    relocation_top: int | None = 3
     obstacles_as_contacts: bool = True
     clearance: float | None = None
     w_energy: float = 0.01
@@ -373,6 +376,86 @@ def _ws_excess(ws: Any, c: np.ndarray) -> float:
     return float(np.linalg.norm(np.maximum(np.abs(d) - np.asarray(ws.half_extents, float), 0)))
 
 
+# ----------------------------------------------------------------------------- force solve
+
+
+@dataclass(frozen=True)
+class _Forces:
+    feasible: bool
+    forces: np.ndarray  # (m, 3)
+    total: float
+
+
+def solve_soc(points: np.ndarray, normals: np.ndarray, mu: np.ndarray, f_min: np.ndarray,
+              wrench: np.ndarray, com: np.ndarray, planar: bool = False) -> _Forces:
+    """Minimum sum of force magnitudes holding the object (exact friction cones, Clarabel).
+
+    points, normals (m, 3) world (normals unit, into the object); mu, f_min (m,); wrench
+    (6,) external [force, torque about com]; planar: forces stay in z = 0. The same problem
+    as ``jaxdex.force.solve_exact(cone="soc")``, set up with vectorised numpy (that one
+    spends most of its time in Python set-up; the search solves thousands of states).
+    """
+    import clarabel
+    from scipy import sparse
+
+    P = np.asarray(points, float).reshape(-1, 3)
+    m = P.shape[0]
+    N = np.asarray(normals, float).reshape(m, 3)
+    if m == 0:
+        return _Forces(bool(np.linalg.norm(wrench) < 1e-12), np.zeros((0, 3)), 0.0)
+    h = np.where((np.abs(N[:, 2]) < 0.9)[:, None], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+    T1 = np.cross(h, N)
+    T1 /= np.linalg.norm(T1, axis=1, keepdims=True)
+    T2 = np.cross(N, T1)
+    nv = 4 * m  # f (3m) then t (m)
+    r = P - np.asarray(com, float)
+    G = np.zeros((6, nv))
+    for i in range(m):
+        G[0:3, 3 * i: 3 * i + 3] = np.eye(3)
+        x, y, z = r[i]
+        G[3:6, 3 * i: 3 * i + 3] = [[0, -z, y], [z, 0, -x], [-y, x, 0]]
+    rows, b, cones = [G], [-np.asarray(wrench, float)], [clarabel.ZeroConeT(6)]
+    if planar:
+        Z = np.zeros((m, nv))
+        Z[np.arange(m), 3 * np.arange(m) + 2] = 1.0
+        rows.append(Z)
+        b.append(np.zeros(m))
+        cones[0] = clarabel.ZeroConeT(6 + m)
+    A_nn = np.zeros((m, nv))
+    for i in range(m):
+        A_nn[i, 3 * i: 3 * i + 3] = -N[i]
+    rows.append(A_nn)
+    b.append(-np.asarray(f_min, float))
+    cones.append(clarabel.NonnegativeConeT(m))
+    mu = np.asarray(mu, float)
+    for i in range(m):
+        A = np.zeros((3, nv))
+        A[0, 3 * i: 3 * i + 3] = -mu[i] * N[i]
+        A[1, 3 * i: 3 * i + 3] = -T1[i]
+        A[2, 3 * i: 3 * i + 3] = -T2[i]
+        rows.append(A)
+        b.append(np.zeros(3))
+        cones.append(clarabel.SecondOrderConeT(3))
+    for i in range(m):
+        A = np.zeros((4, nv))
+        A[0, 3 * m + i] = -1.0
+        A[1:, 3 * i: 3 * i + 3] = -np.eye(3)
+        rows.append(A)
+        b.append(np.zeros(4))
+        cones.append(clarabel.SecondOrderConeT(4))
+    A = sparse.csc_matrix(np.concatenate(rows))
+    q = np.concatenate([np.zeros(3 * m), np.ones(m)])
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    sol = clarabel.DefaultSolver(sparse.csc_matrix((nv, nv)), q, A, np.concatenate(b), cones,
+                                 settings).solve()
+    status = str(sol.status).split(".")[-1]
+    if status not in ("Solved", "AlmostSolved"):
+        return _Forces(False, np.zeros((m, 3)), math.inf)
+    F = np.asarray(sol.x, float)[: 3 * m].reshape(m, 3)
+    return _Forces(True, F, float(np.linalg.norm(F, axis=1).sum()))
+
+
 # ----------------------------------------------------------------------------- the planner
 
 
@@ -418,6 +501,7 @@ class GlobalPlanner:
         self.goal = Pose(np.asarray(goal.position, float), _canon(goal.quaternion))
         self.planes = [o for o in scene.obstacles if o.shape == "plane"]
         self._cache: dict = {}
+        self._ahead: dict = {}
         self._build_moves()
         self.stats = {"expansions": 0, "generated": 0, "force_solves": 0,
                       "motion_edges": 0, "relocation_edges": 0, "pruned": 0}
@@ -570,14 +654,15 @@ class GlobalPlanner:
             fmin = np.concatenate([self.f_min[ai], np.zeros(len(ps))])
             com = pose.world(self.com_body)
             self.stats["force_solves"] += 1
-            r = solve_exact(P, N, mu, self.wrench, com=com, cone="soc", f_min=fmin)
+            r = solve_soc(P, N, mu, fmin, self.wrench, com, planar=self.dim == 2)
             F = np.zeros((k, 3))
             oc = []
             if r.feasible:
                 F[ai] = r.forces[: len(ai)]
                 for q, f in zip(ps, r.forces[len(ai):], strict=True):
                     oc.append({**q, "force": np.asarray(f, float)})
-            res = _Eval(bool(r.feasible), F, oc, float(r.total), "" if r.feasible else
+            res = _Eval(bool(r.feasible), F, oc, float(r.total) if r.feasible else math.inf,
+                        "" if r.feasible else
                         "no equilibrium")
         self._cache[key] = res
         return res
@@ -662,7 +747,7 @@ class GlobalPlanner:
             if ws.shape == "sphere":
                 ex = np.linalg.norm(d, axis=-1) - float(ws.radius)
             else:
-                ex = np.linalg.norm(np.maximum(np.abs(d) - np.asarray(ws.half_extents), 0), -1)
+                ex = np.linalg.norm(np.maximum(np.abs(d) - np.asarray(ws.half_extents), 0), axis=-1)
             if np.any(ex > 1e-9):
                 return False
         for ob in self.scene.obstacles:
@@ -674,14 +759,64 @@ class GlobalPlanner:
                 return False
         return True
 
-    def relocation_edges(self, pose: Pose, contacts: tuple) -> list[tuple]:
-        """(new contacts, phases, cost, info) of every feasible single-agent relocation."""
+    def _lookahead(self, pose: Pose, steps: int = 6) -> list[Pose]:
+        """Poses reached from ``pose`` by up to ``steps`` greedy lattice moves toward the goal
+        (geometry only; used to rank relocation targets)."""
+        out, p = [], pose
+        for _ in range(steps):
+            best, bh = None, self.heuristic(p) - 1e-9
+            for mv in self.moves:
+                if mv[0] not in ("rot", "trans"):
+                    continue
+                b = self._move(p, mv)
+                if b is not None and self.heuristic(b) < bh:
+                    best, bh = b, self.heuristic(b)
+            if best is None:
+                break
+            out.append(best)
+            p = best
+        return out
+
+    def _score(self, i: int, c: int, ahead: list[Pose]) -> tuple:
+        """Rank of candidate c for agent i: how many lookahead poses keep its fingertip in
+        the workspace and clear of obstacles (more is better), then closeness to the
+        workspace centre."""
+        ws = self.scene.agents[i].workspace
+        n = 0
+        for p in ahead:
+            cen = p.world(self.cand[c]) + self.radius[i] * (p.R() @ self.cand_n[c])
+            if _ws_excess(ws, cen) > 1e-9 or any(
+                    float(_obstacle_distance(ob, cen[None])[0]) < self.radius[i]
+                    for ob in self.scene.obstacles):
+                break
+            n += 1
+        return n
+
+    def potential(self, pose: Pose, contacts: tuple) -> int:
+        """Greedy lattice steps toward the goal that every fingertip of ``contacts`` stays
+        in its workspace (geometry only; a tie-break of the search)."""
+        key = pose.key()
+        if key not in self._ahead:
+            self._ahead[key] = self._lookahead(pose)
+        ahead = self._ahead[key]
+        return min(self._score(i, c, ahead) for i, c in enumerate(contacts))
+
+    def relocation_edges(self, pose: Pose, contacts: tuple, last: int = -1) -> list[tuple]:
+        """(new contacts, phases, cost, info) of single-agent relocations (agent ``last``,
+        relocated by the edge that reached this node, is not relocated again). With
+        ``relocation_top`` only the best-ranked feasible landings per agent are kept."""
         out = []
         if not self.opt.relocation:
             return out
         _, _, centers = self.agent_world(pose, contacts)
         R = pose.R()
+        top = self.opt.relocation_top
+        if top and pose.key() not in self._ahead:
+            self._ahead[pose.key()] = self._lookahead(pose)
+        ahead = self._ahead.get(pose.key(), [])
         for i in range(self.k):
+            if i == last:
+                continue
             act = np.ones(self.k, bool)
             act[i] = False
             hold = self.evaluate(pose, contacts, tuple(act.tolist()))
@@ -689,12 +824,24 @@ class GlobalPlanner:
                 continue
             ws = self.scene.agents[i].workspace
             used = {contacts[j] for j in range(self.k) if j != i}
+            cands = []
             for c in range(len(self.cand)):
                 if c == contacts[i] or c in used:
                     continue
                 new_center = pose.world(self.cand[c]) + self.radius[i] * (R @ self.cand_n[c])
                 if _ws_excess(ws, new_center) > 1e-9:
                     continue
+                cands.append(c)
+            if top:
+                cands.sort(key=lambda c: (-self._score(i, c, ahead), float(np.linalg.norm(
+                    self.cand[c] - self.cand[contacts[i]]))))
+            found, landed = 0, []
+            for c in cands:
+                if top and found >= top:
+                    break
+                if top and any(np.linalg.norm(self.cand[c] - q) < 2 * self.radius[i]
+                               for q in landed):
+                    continue  # keep the few landings diverse
                 new = tuple(c if j == i else contacts[j] for j in range(self.k))
                 land = self.evaluate(pose, new)
                 if not land.ok:
@@ -702,6 +849,8 @@ class GlobalPlanner:
                 path = self.transfer_path(pose, i, contacts, c)
                 if path is None:
                     continue
+                found += 1
+                landed.append(self.cand[c])
                 phases = []
                 for w in path[:-1]:  # the path check covered the travelling fingertip
                     cc = centers.copy()
@@ -738,7 +887,10 @@ class GlobalPlanner:
         g = {n0: 0.0}
         parent: dict = {n0: None}
         rng = np.random.default_rng(self.seed)  # random tie-breaking: seeds differ
-        heap = [(o.epsilon * self.heuristic(self.start), 0.0, 0, n0)]
+        # priority: f in buckets of half a relocation cost, then the grasp's potential
+        # (greedy steps toward the goal it can carry), then a random tie-break
+        bucket = max(0.5 * o.w_reloc * self.Krel, 1e-6)
+        heap = [(0, 0, 0.0, 0, n0)]
         closed = set()
         counter = 1
         goal_key = self.goal.key()
@@ -748,13 +900,15 @@ class GlobalPlanner:
                 return None, f"time limit {o.time_limit_s} s reached"
             if self.stats["expansions"] >= o.max_expansions:
                 return None, f"expansion limit {o.max_expansions} reached"
-            _, _, _, node = heapq.heappop(heap)
+            node = heapq.heappop(heap)[-1]
             if node in closed:
                 continue
             closed.add(node)
             self.stats["expansions"] += 1
             pk, cs = node
             pose = poses[pk]
+            self.stats["closest_h"] = min(self.stats.get("closest_h", math.inf),
+                                          self.heuristic(pose))
             if pk == goal_key:
                 edges = []
                 while parent[node] is not None:
@@ -778,7 +932,10 @@ class GlobalPlanner:
                 energy = self.Kf * sum(ph["total"] for ph in phases)
                 cost = self.metric(pose, b) + o.w_energy * energy
                 succ.append(((b.key(), cs), b, cost, ("motion", b, cs, phases, {})))
-            for new, phases, cost, info in self.relocation_edges(pose, cs):
+            last = -1
+            if parent[node] is not None and parent[node][1][0] == "relocation":
+                last = parent[node][1][4]["agent_index"]
+            for new, phases, cost, info in self.relocation_edges(pose, cs, last):
                 self.stats["relocation_edges"] += 1
                 succ.append(((pk, new), pose, cost, ("relocation", pose, new, phases, info)))
             for nk, b, cost, edge in succ:
@@ -789,7 +946,8 @@ class GlobalPlanner:
                     poses[nk[0]] = b
                     parent[nk] = (node, edge)
                     f = gn + o.epsilon * self.heuristic(b)
-                    heapq.heappush(heap, (round(f, 9), float(rng.random()), counter, nk))
+                    heapq.heappush(heap, (math.floor(f / bucket), -self.potential(b, nk[1]),
+                                          float(rng.random()), counter, nk))
                     counter += 1
         self.stats["search_s"] = time.perf_counter() - t0
         return None, "search space exhausted: no plan on this lattice"
@@ -900,3 +1058,75 @@ def needs_global(scene: Any) -> bool:
         if not gp.object_clear(pose) or gp._geometry_ok(pose, c, np.ones(gp.k, bool)):
             return True
     return False
+
+
+def run_command(args: Any, scene: Any, scene_path: Path, out: Path, t_start: float) -> int:
+    """``jaxdex plan --planner global`` (or auto): plan and write the run directory
+    (plan.json, summary.json, config.json, scene.toml, run.mcap, plan.png); exit status."""
+    import sys
+
+    from jaxdex.planjson import atomic_write_text, plan_to_dict, write_json, write_plan
+    from jaxdex.validate import validate
+
+    overrides: dict[str, Any] = {}
+    if getattr(args, "no_relocation", False):
+        overrides["relocation"] = False
+    if getattr(args, "no_pseudo_agents", False):
+        overrides["obstacles_as_contacts"] = False
+    if getattr(args, "time_limit", None):
+        overrides["time_limit_s"] = float(args.time_limit)
+    out.mkdir(parents=True, exist_ok=True)
+    names = ("plan.json", "summary.json", "config.json", "scene.toml", "run.mcap", "plan.png")
+    for name in names:
+        if (out / name).is_file():
+            (out / name).unlink()
+    atomic_write_text(out / "scene.toml", Path(scene_path).read_text(encoding="utf-8"))
+    if not getattr(args, "quiet", False):
+        sys.stderr.write(f"plan {scene.name}: global planner (A*, relocation, pseudo-agents)\n")
+    gplan = plan(scene, seed=int(args.seed), **overrides)
+    d = plan_to_dict(gplan)
+    write_plan(out / "plan.json", d)
+    outputs = {n: str(out / n) for n in names[:5]}
+    try:
+        from jaxdex.mcaplog import McapLog
+
+        log = McapLog(out / "run.mcap", metadata={"scene": scene.name, "planner": "global",
+                                                  "seed": str(args.seed)})
+        log.log_plan(d)
+        log.close()
+    except Exception as exc:  # a broken log must not lose the plan
+        sys.stderr.write(f"jaxdex plan: warning: run.mcap failed: {exc}\n")
+        outputs.pop("run.mcap")
+    if not getattr(args, "no_plots", False):
+        try:
+            from jaxdex import plots
+
+            outputs["plan.png"] = str(plots.plot_plan(d, out / "plan.png"))
+        except Exception as exc:
+            sys.stderr.write(f"jaxdex plan: warning: plot failed: {exc}\n")
+    report = validate(d)
+    write_json(out / "config.json", {"settings": {"command": "plan", "planner": "global",
+                                                  "argv": sys.argv[1:], "seed": args.seed,
+                                                  "scene_file": str(scene_path)},
+                                     "planner": gplan.config})
+    st = gplan.stats
+    summary = {
+        "scene": scene.name, "seed": int(args.seed), "out": str(out), "interrupted": False,
+        "chains": 0, "steps": 0, "energy_evaluations": int(st.get("force_solves", 0)),
+        "compile_s": 0.0, "run_s": float(st.get("wall_s", 0.0)),
+        "best_energy": gplan.energy, "feasible": gplan.feasible, "device": "cpu",
+        "wall_s": time.time() - t_start,
+        "validation": {"pass": report["pass"], "ok_but_failed": report["ok_but_failed"],
+                       "failed": [k for k, c in report["checks"].items() if not c["pass"]],
+                       "failures": report["failures"][:10]},
+        **summary_extra(gplan),
+        "outputs": outputs,
+    }
+    write_json(out / "summary.json", summary)
+    verdict = "feasible=True" if gplan.feasible else f"unsolvable ({gplan.reason})"
+    sys.stdout.write(
+        f"jaxdex plan: {scene.name} seed {args.seed}: global planner: {verdict} "
+        f"relocations={len(gplan.relocations)} subgoals={len(gplan.subgoals)} "
+        f"validation={'pass' if report['pass'] else 'FAIL'} ({st.get('wall_s', 0.0):.1f} s)\n"
+        f"results in {out}/ : {', '.join(sorted(Path(p).name for p in outputs.values()))}\n")
+    return 0
