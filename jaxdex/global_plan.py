@@ -4,8 +4,8 @@ contact sets, with contact relocation and static obstacles as pseudo-agents.
 Nodes are (object pose, contact set): the pose lives on a lattice generated from the start
 by rotation steps about the goal rotation axis (about z in 2D), translation steps along the
 world axes (only when the goal is displaced), "place" moves (translate along -n of a plane
-obstacle until the object touches it), "lift" moves (back along +n by the start's height
-above that plane) and a final snap onto the goal pose; the contact set gives, for every
+obstacle until the object touches it), "lift" moves (back along +n to the start's
+coordinate along n) and a final snap onto the goal pose; the contact set gives, for every
 agent, an index into a candidate set of body-frame contact points on the object surface
 (:func:`candidate_contacts`; the agents' start contacts come first). Edges:
 
@@ -559,11 +559,13 @@ class GlobalPlanner:
             if gap <= TOUCH_TOL:
                 return None
             return Pose(p.position - gap * n, p.quaternion)
-        # lift: back to the start's height above the plane (or one step)
+        # lift: back along +n to the start's coordinate along n (or one step)
         if gap > TOUCH_TOL:
             return None
-        h0 = _support_gap(self.scene, self.start, np.asarray(pl.point, float), n)
-        h = h0 if h0 > 1e-4 else self.trans_step
+        h = float((self.start.position - p.position) @ n)
+        if h < 1e-4 or _support_gap(self.scene, Pose(p.position + h * n, p.quaternion),
+                                    np.asarray(pl.point, float), n) <= TOUCH_TOL:
+            h = self.trans_step
         return Pose(p.position + h * n, p.quaternion)
 
     # -- contacts and states --------------------------------------------------------
