@@ -86,8 +86,20 @@ def main(argv: list[str] | None = None) -> int:
                 row = run_one(scene, seed, args.chains, args.steps, Path(tmp))
                 rows.append(row)
                 print(json.dumps(row), flush=True)
+                write_results(rows, args, scenes, time.time() - t0, argv)  # after each run
+    print((RESULTS / f"{_name(args)}.md").read_text())
+    return 0
+
+
+def _name(args: argparse.Namespace) -> str:
+    return "robot_plans.quick" if args.quick else "robot_plans"
+
+
+def write_results(rows: list[dict], args: argparse.Namespace, scenes: list[str],
+                  wall: float, argv: list[str] | None = None) -> None:
+    """Write robot_plans.csv and .md for the runs so far."""
     RESULTS.mkdir(parents=True, exist_ok=True)
-    name = "robot_plans.quick" if args.quick else "robot_plans"
+    name = _name(args)
     with open(RESULTS / f"{name}.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=FIELDS)
         w.writeheader()
@@ -103,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         f"- settings: {args.chains} chains, {args.steps} annealing steps per chain; success ="
         " feasible and validate(plan.json) passes and IK residual < 1 mm, joint limits,"
         " joint steps <= 0.1 rad",
-        f"- wall time: {time.time() - t0:.0f} s", "",
+        f"- wall time: {wall:.0f} s ({len(rows)} runs)", "",
         "| scene | success | feasible | validation | IK ok | max IK residual mm "
         "| max joint step rad | median wall s | median compile s | median run s |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
@@ -129,8 +141,6 @@ def main(argv: list[str] | None = None) -> int:
             f"{med(r['compile_s'] for r in rs):.0f} | {med(r['run_s'] for r in rs):.0f} |")
     lines.append("")
     (RESULTS / f"{name}.md").write_text("\n".join(lines))
-    print((RESULTS / f"{name}.md").read_text())
-    return 0
 
 
 if __name__ == "__main__":
