@@ -1,0 +1,191 @@
+"""Global planner (A*, relocation, pseudo-agents): geometry helpers against scipy and closed
+forms, the SOC force set-up against jaxdex.force.solve_exact, and end-to-end plans checked
+by the independent physics check (jaxdex.validate) plus the two ablations."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation, Slerp
+
+from jaxdex import global_plan as G
+from jaxdex.force import solve_exact
+from jaxdex.planjson import plan_to_dict
+from jaxdex.scene import load_scene
+from jaxdex.validate import sdf, validate
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "configs" / "scenes"
+
+
+def _xyzw(q):
+    return np.array([q[1], q[2], q[3], q[0]])
+
+
+def test_quaternions_match_scipy():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        a, b = Rotation.random(2, random_state=rng.integers(1 << 30))
+        qa, qb = np.roll(a.as_quat(), 1), np.roll(b.as_quat(), 1)
+        prod = G.quat_mul(qa, qb)
+        assert np.allclose(G.quat_matrix(prod), (a * b).as_matrix(), atol=1e-12)
+        assert math.isclose(G.quat_angle(qa, qb), (a.inv() * b).magnitude(), abs_tol=1e-9)
+        ref = Slerp([0.0, 1.0], Rotation.concatenate([a, b]))([0.3]).as_matrix()[0]
+        assert np.allclose(G.quat_matrix(G.slerp(qa, qb, 0.3)), ref, atol=1e-9)
+    axis, ang = np.array([0.3, -0.2, 0.9]), 1.1
+    ref = Rotation.from_rotvec(ang * axis / np.linalg.norm(axis))
+    assert np.allclose(_xyzw(G.quat_axis_angle(axis, ang)), ref.as_quat(), atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["relocation_gait", "planar_wall"])
+def test_candidates_on_surface(name):
+    scene = load_scene(SCENES / f"{name}.toml")
+    P, N = G.candidate_contacts(scene, 3)
+    obj = G._obj_dict(scene)
+    assert np.allclose(P[: len(scene.agents)], [a.contact for a in scene.agents])
+    for p, n in zip(P, N, strict=True):
+        assert abs(sdf(obj, p)) < 1e-9
+        assert sdf(obj, p + 1e-4 * n) > 5e-5 and sdf(obj, p - 1e-4 * n) < -5e-5
+
+
+def test_soc_matches_clarabel_reference():
+    rng = np.random.default_rng(1)
+    agree = 0
+    for _ in range(12):
+        m = int(rng.integers(2, 5))
+        d = rng.normal(size=(m, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        P, N = 0.04 * d, -d
+        mu, fmin = rng.uniform(0.3, 1.0, m), rng.uniform(0.0, 0.2, m)
+        w = np.array([0, 0, -0.98, 0, 0, 0.0])
+        ref = solve_exact(P, N, mu, w, com=np.zeros(3), cone="soc", f_min=fmin)
+        got = G.solve_soc(P, N, mu, fmin, w, np.zeros(3))
+        assert got.feasible == ref.feasible
+        if ref.feasible:
+            agree += 1
+            assert math.isclose(got.total, ref.total, rel_tol=1e-4, abs_tol=1e-6)
+            F = got.forces
+            assert np.allclose(F.sum(0), -w[:3], atol=1e-6)
+            assert np.allclose(np.cross(P, F).sum(0), 0.0, atol=1e-7)
+    assert agree >= 3
+
+
+def test_soc_antipodal_closed_form():
+    # two horizontal contacts through the centre of mass carry m g by friction: the least
+    # total force has normal max(f_min, m g / (2 mu)) and vertical m g / 2 at each contact
+    mg, mu = 1.0, 0.5
+    P = np.array([[0.04, 0, 0], [-0.04, 0, 0.0]])
+    N = np.array([[-1.0, 0, 0], [1.0, 0, 0]])
+    for fmin in (0.1, 2.0):
+        r = G.solve_soc(P, N, [mu, mu], [fmin, fmin], np.array([0, 0, -mg, 0, 0, 0]),
+                        np.zeros(3))
+        fn = max(fmin, mg / (2 * mu))
+        assert r.feasible
+        assert math.isclose(r.total, 2 * math.hypot(fn, mg / 2), rel_tol=1e-5)
+    # one contact below the centre of mass holds the weight alone, one beside it cannot
+    below = G.solve_soc(np.array([[0, 0, -0.02]]), np.array([[0, 0, 1.0]]), [0.5], [0.0],
+                        np.array([0, 0, -mg, 0, 0, 0]), np.zeros(3))
+    side = G.solve_soc(P[:1], N[:1], [0.5], [0.0], np.array([0, 0, -mg, 0, 0, 0]),
+                       np.zeros(3))
+    assert below.feasible and math.isclose(below.total, mg, rel_tol=1e-6)
+    assert not side.feasible
+
+
+def test_pseudo_contacts_box_on_table():
+    scene = load_scene(SCENES / "table_pseudo_agent.toml")
+    gp = G.GlobalPlanner(scene)
+    lifted = gp.start
+    assert gp.pseudo_contacts(lifted) == []
+    placed = gp._move(lifted, ("place", 0))
+    assert placed is not None and math.isclose(placed.position[2], 0.025, abs_tol=1e-12)
+    pc = gp.pseudo_contacts(placed)
+    assert len(pc) == 4  # the four bottom corners
+    assert all(abs(c["point"][2]) < 1e-9 and c["mu"] == 0.6 for c in pc)
+    lifted2 = gp._move(placed, ("lift", 0))
+    assert np.allclose(lifted2.position, lifted.position)
+    # with the table carrying the weight, any one fingertip may release; in the air none
+    for i in range(3):
+        act = tuple(j != i for j in range(3))
+        assert gp.evaluate(placed, (0, 1, 2), act).ok
+        assert not gp.evaluate(lifted, (0, 1, 2), act).ok
+    gp_off = G.GlobalPlanner(scene, G.GlobalOptions(obstacles_as_contacts=False))
+    assert not gp_off.evaluate(placed, (0, 1, 2), (False, True, True)).ok
+
+
+def _check_plan(gplan, obstacle: str | None):
+    assert gplan.feasible, gplan.reason
+    d = plan_to_dict(gplan)
+    rep = validate(d)
+    assert rep["pass"], rep["failures"][:5]
+    assert rep["ok_but_failed"] == []
+    assert gplan.relocations
+    released = [j for j, ph in enumerate(d["phases"])
+                if any(not a["in_contact"] for a in ph["agents"])]
+    assert released
+    modes = {a["mode"] for ph in d["phases"] for a in ph["agents"]}
+    assert {"release", "place"} <= modes
+    if obstacle is not None:
+        assert all(r["supported_by"] == [obstacle] for r in gplan.relocations)
+        for j in released:  # every phase with a released agent leans on the obstacle
+            assert d["phases"][j]["obstacle_contacts"]
+    # the heuristic never overestimates: the executed motion is at least the start-goal metric
+    gp = G.GlobalPlanner(gplan.scene)
+    assert gp.heuristic(gp.start) <= gplan.terms["motion_length"] + 1e-9
+    return d
+
+
+def test_planar_wall_uses_the_wall():
+    scene = load_scene(SCENES / "planar_wall.toml")
+    _check_plan(G.plan(scene, seed=0), "wall")
+    off = G.plan(scene, seed=0, obstacles_as_contacts=False)
+    assert not off.feasible and "exhausted" in off.reason
+
+
+def test_relocation_gait_and_ablation():
+    scene = load_scene(SCENES / "relocation_gait.toml")
+    gplan = G.plan(scene, seed=0)
+    _check_plan(gplan, None)
+    assert all(r["supported_by"] == [] for r in gplan.relocations)  # in the air
+    off = G.plan(scene, seed=0, relocation=False)
+    assert not off.feasible
+
+
+@pytest.mark.slow
+def test_table_pseudo_agent_and_ablation():
+    scene = load_scene(SCENES / "table_pseudo_agent.toml")
+    _check_plan(G.plan(scene, seed=0), "table")
+    off = G.plan(scene, seed=0, obstacles_as_contacts=False)
+    assert not off.feasible
+
+
+def test_cli_global_plan(tmp_path):
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "jaxdex.cli", "plan",
+                        str(SCENES / "planar_wall.toml"), "--planner", "global", "--out",
+                        str(out), "--no-plots", "--quiet"], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["planner"] == "global" and summary["feasible"]
+    assert summary["validation"]["pass"]
+    assert summary["relocations"] and summary["subgoals"][0]["edge"] == "start"
+    d = json.loads((out / "plan.json").read_text())
+    assert validate(d)["pass"]
+    r = subprocess.run([sys.executable, "-m", "jaxdex.cli", "plan",
+                        str(SCENES / "planar_wall.toml"), "--planner", "global",
+                        "--no-pseudo-agents", "--out", str(tmp_path / "off"), "--no-plots",
+                        "--quiet"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "unsolvable" in r.stdout
+    assert not json.loads((tmp_path / "off" / "summary.json").read_text())["feasible"]
+
+
+def test_needs_global():
+    assert G.needs_global(load_scene(SCENES / "relocation_gait.toml"))
+    assert not G.needs_global(load_scene(SCENES / "planar_disk_2f.toml"))  # no workspaces
+    assert not G.needs_global(load_scene(SCENES / "box_3f_rotate.toml"))  # 50 deg only
