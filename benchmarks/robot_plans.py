@@ -75,14 +75,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--chains", type=int, default=64)
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--scenes", nargs="*", default=list(SCENES))
+    ap.add_argument("--seed-start", type=int, default=0)
     args = ap.parse_args(argv)
     seeds = 1 if args.quick else args.seeds
     scenes = ["three_arms_box"] if args.quick else args.scenes
     t0 = time.time()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for scene in scenes:
-            for seed in range(seeds):
+        for seed in range(args.seed_start, args.seed_start + seeds):
+            for scene in scenes:  # seed-major: an interrupted run still covers both scenes
                 row = run_one(scene, seed, args.chains, args.steps, Path(tmp))
                 rows.append(row)
                 print(json.dumps(row), flush=True)
