@@ -57,17 +57,23 @@ def _summary(t: dict, baseline: str) -> tuple[list[dict], dict]:
     best = np.asarray(t["best_energy"], np.float64)
     iqm = statplots.iqm_table(t)
     poi = statplots.poi_table(t, baseline)
+    # final best energy, divided by the scene's mean over all runs (a common scale per scene)
+    scale = {s: float(np.mean(best[sc == s])) for s in scenes}
+    scale = {s: v if np.isfinite(v) and v > 0 else 1.0 for s, v in scale.items()}
     rows = []
     for c in configs:
         m = cid == c
         succ = stats.stratified_bootstrap_ci(
             {s: feas[m & (sc == s)].astype(np.float64) for s in scenes}, np.mean, rng=0)
         fin = e2f[m][np.isfinite(e2f[m])]
+        eq = stats.stratified_bootstrap_ci(
+            {s: best[m & (sc == s)] / scale[s] for s in scenes}, stats.iqm, rng=0)
         row = {"config_id": c, "runs": int(m.sum()),
                "success": succ.estimate, "success_lo": succ.lo, "success_hi": succ.hi,
                "iqm_par2": iqm[c].estimate, "iqm_lo": iqm[c].lo, "iqm_hi": iqm[c].hi,
                "median_e2f_solved": float(np.median(fin)) if fin.size else np.inf,
                "median_best_energy": float(np.median(best[m])),
+               "iqm_best_energy": eq.estimate, "iqm_best_lo": eq.lo, "iqm_best_hi": eq.hi,
                "poi_vs_default": poi[c].estimate if c in poi else np.nan,
                "poi_lo": poi[c].lo if c in poi else np.nan,
                "poi_hi": poi[c].hi if c in poi else np.nan}
@@ -85,14 +91,18 @@ def _summary(t: dict, baseline: str) -> tuple[list[dict], dict]:
             why.append("IQM of PAR2 cost")
         if r["success_lo"] > base["success_hi"]:
             why.append("success rate")
+        if r["iqm_best_hi"] < base["iqm_best_lo"]:
+            why.append("final best energy")
         if why:
             verdict["better"].append((r["config_id"], why))
-        if r["iqm_lo"] > base["iqm_hi"] or r["success_hi"] < base["success_lo"]:
+        if (r["iqm_lo"] > base["iqm_hi"] or r["success_hi"] < base["success_lo"]
+                or r["iqm_best_lo"] > base["iqm_best_hi"]):
             verdict["worse"].append(r["config_id"])
     return rows, verdict
 
 
-def _report(out: Path, md: Path, command: str, wall_s: float | None, load: tuple) -> None:
+def _report(out: Path, md: Path, command: str, wall_s: float | None, load: tuple,
+            note: str = "") -> None:
     import json
 
     from jaxdex import tables
@@ -124,11 +134,11 @@ def _report(out: Path, md: Path, command: str, wall_s: float | None, load: tuple
         f"- machine: {platform.machine()}  {os.cpu_count()} CPUs, load average at start/end: "
         f"{load[0]:.1f}/{load[1]:.1f} (shared machine: other engineers' jobs ran at the same "
         "time; times are pessimistic; rerun on a quiet machine)",
-        f"- command: `{command}`",
+        f"- command: `{command}`" + (f"; code: {note}" if note else ""),
         f"- sweep: `{sweep.get('source', '?')}`: {len(configs)} configs x {len(scenes)} scenes "
         f"({', '.join(scenes)}) x {len(seeds)} seeds = {tables.n_rows(t)} runs; chains x steps "
         f"per run: {', '.join(f'{c} x {n}' for c, n in per_run)}",
-        (f"- wall time of this invocation: {wall_s:.0f} s; " if wall_s is not None else "- ")
+        (f"- wall time of the sweep run: {wall_s:.0f} s; " if wall_s is not None else "- ")
         + f"recorded compile {comp:.0f} s (summed over {len(batches)} batches) and run "
         f"{run:.0f} s",
         "- feasible: best energy below the smallest active indicator weight (every collision,"
@@ -137,9 +147,10 @@ def _report(out: Path, md: Path, command: str, wall_s: float | None, load: tuple
         "unsolved = 2 x the run's evaluations); IQM normalised by the scene's budget per run",
         "",
         "| config | runs | success [95 % CI] | IQM PAR2/budget [95 % CI] (lower better) | "
-        "median evals to feasible (solved) | median best E | P(better than "
+        "median evals to feasible (solved) | median best E | IQM best E / scene mean "
+        "[95 % CI] | P(better than "
         f"{baseline}) [95 % CI] | " + " | ".join(f"success {s}" for s in scenes) + " |",
-        "|---" * (7 + len(scenes)) + "|",
+        "|---" * (8 + len(scenes)) + "|",
     ]
     for r in rows:
         poi = "-" if not np.isfinite(r["poi_vs_default"]) else (
@@ -147,7 +158,8 @@ def _report(out: Path, md: Path, command: str, wall_s: float | None, load: tuple
         L.append(f"| {r['config_id']} | {r['runs']} | {r['success']:.2f} [{r['success_lo']:.2f},"
                  f" {r['success_hi']:.2f}] | {f3(r['iqm_par2'])} [{f3(r['iqm_lo'])}, "
                  f"{f3(r['iqm_hi'])}] | {f3(r['median_e2f_solved'])} | "
-                 f"{f3(r['median_best_energy'])} | {poi} | "
+                 f"{f3(r['median_best_energy'])} | {f3(r['iqm_best_energy'])} "
+                 f"[{f3(r['iqm_best_lo'])}, {f3(r['iqm_best_hi'])}] | {poi} | "
                  + " | ".join(f"{r[f'success[{s}]']:.2f}" for s in scenes) + " |")
     L.append("")
     if verdict["better"]:
@@ -156,11 +168,12 @@ def _report(out: Path, md: Path, command: str, wall_s: float | None, load: tuple
                  f"intervals: {names}.")
     else:
         L.append(f"**Verdict:** no schedule is better than `{verdict['baseline']}` with "
-                 "non-overlapping 95 % intervals (IQM of PAR2 cost or success rate).")
+                 "non-overlapping 95 % intervals (IQM of PAR2 cost, success rate, or IQM of "
+                 "the final best energy).")
     if verdict["worse"]:
         L.append(f"Worse than `{verdict['baseline']}` with non-overlapping intervals: "
                  + ", ".join(f"`{c}`" for c in verdict["worse"]) + ".")
-    rel = os.path.relpath(out, md.parent)
+    rel = os.path.relpath(out, ROOT)
     L += ["", f"Plots (PNG + PDF, from the table only: `jaxdex plot {rel} --baseline "
           f"{baseline}`): `{rel}/plots/`: ecdf_evaluations, success_vs_budget, final_energy, "
           "performance_profile, iqm, probability_of_improvement, traces; intervals also in "
@@ -176,6 +189,9 @@ def main() -> int:
     ap.add_argument("--out", default=None, help="sweep directory")
     ap.add_argument("--report-only", action="store_true", help="no sweep run, report only")
     ap.add_argument("--keep-parts", action="store_true", help="keep rows/ traces/ done/")
+    ap.add_argument("--note", default="", help="text for the report (e.g. the code version)")
+    ap.add_argument("--wall", type=float, default=None,
+                    help="with --report-only: the wall time of the sweep run, for the report")
     a = ap.parse_args()
     load0 = os.getloadavg()[0]
     tmp = tempfile.mkdtemp(prefix="jaxdex-sched-") if a.quick else None
@@ -183,7 +199,7 @@ def main() -> int:
                                                          else "schedules.toml"))
     out = Path(a.out or (Path(tmp) / "sweep" if a.quick else RESULTS / "sweep_schedules"))
     md = RESULTS / ("sweep_schedules.quick.md" if a.quick else "sweep_schedules.md")
-    wall = None
+    wall = a.wall
     if not a.report_only:
         t0 = time.perf_counter()
         _jaxdex("sweep", sweep, "--out", str(out))
@@ -196,7 +212,7 @@ def main() -> int:
     cfgs = list(dict.fromkeys(str(c) for c in tables.read_results(out)["config_id"]))
     _jaxdex("plot", str(out), "--baseline", BASELINE if BASELINE in cfgs else cfgs[0])
     cmd = " ".join([".venv/bin/python benchmarks/sweep_schedules.py", *sys.argv[1:]])
-    _report(out, md, cmd, wall, (load0, os.getloadavg()[0]))
+    _report(out, md, cmd, wall, (load0, os.getloadavg()[0]), a.note)
     if tmp:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0
