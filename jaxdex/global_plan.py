@@ -13,8 +13,9 @@ agent, an index into a candidate set of body-frame contact points on the object 
   holding its contact (the local plan whose V matrix is all "0": contacts fixed on the
   object, fingertips carried along). Every phase end is checked exactly: fingertips inside
   their workspaces, clear of each other (``margin``) and of obstacles, the object clear of
-  obstacles (and not touching them before the last phase), and a Clarabel SOC force solve
-  (:func:`jaxdex.force.solve_exact`) of the agents plus the pseudo-agents finds equilibrium;
+  obstacles (and not touching them before the last phase), and an exact Clarabel SOC force
+  solve (:func:`solve_soc`, the problem of ``jaxdex.force.solve_exact(cone="soc")`` with a
+  vectorised set-up) of the agents plus the pseudo-agents finds equilibrium;
 - relocation: agent i releases; the other agents plus the pseudo-agents (object corners or
   support points touching a plane obstacle, with the obstacle's mu) must hold the object
   (exact solve); the fingertip retreats along its normal, travels around the object on a
@@ -1087,6 +1088,9 @@ def run_command(args: Any, scene: Any, scene_path: Path, out: Path, t_start: flo
         sys.stderr.write(f"plan {scene.name}: global planner (A*, relocation, pseudo-agents)\n")
     gplan = plan(scene, seed=int(args.seed), **overrides)
     d = plan_to_dict(gplan)
+    extra = summary_extra(gplan)
+    d["planner"] = "global"
+    d["subgoals"], d["relocations"] = extra["subgoals"], extra["relocations"]
     write_plan(out / "plan.json", d)
     outputs = {n: str(out / n) for n in names[:5]}
     try:
