@@ -45,9 +45,8 @@ def draw(gplan, path: Path = OUT) -> Path:
     i = rel["agent_index"]
     nxt = last  # first phase after the landing where the grasp has turned the box
     for j in range(last + 1, len(gplan.times)):
-        if not gplan.in_contact[j].all():
-            break
-        if not np.allclose(gplan.object_quaternion[j], gplan.object_quaternion[last]):
+        q, q0 = gplan.object_quaternion[j], gplan.object_quaternion[last]
+        if gplan.in_contact[j].all() and not np.allclose(q, q0):
             nxt = j
             break
     panels = [(first - 1, "before: all fingertips hold"),
