@@ -649,9 +649,9 @@ def _bwd_sub(Lm: list, inv: list, b: list) -> list:
 
 
 def _resid(G, w, Y):
-    """Normalised equilibrium residual rows [(B,)] of the local variables Y [(k,B)]."""
-    nv, m = G.shape[0], G.shape[1]
-    return [w[r] + _ksum(sum(G[v, r] * Y[v] for v in range(nv))) for r in range(m)]
+    """Normalised equilibrium residual (m,B) of the local variables Y [(k,B)]."""
+    nv = G.shape[0]
+    return w + _ksum(sum(G[v] * Y[v] for v in range(nv)))
 
 
 def _pull(pre, Y, margin):
@@ -665,7 +665,12 @@ def _pull(pre, Y, margin):
 
 
 def _ksum(x):
-    """Sum over the leading (contact) axis as unrolled adds (no reduction loop)."""
+    """Sum over the contact axis (-2) as unrolled adds (no reduction loop)."""
+    return functools.reduce(jnp.add, [x[..., i, :] for i in range(x.shape[-2])])
+
+
+def _msum(x):
+    """Sum over the leading axis as unrolled adds."""
     return functools.reduce(jnp.add, [x[i] for i in range(x.shape[0])])
 
 
@@ -698,8 +703,8 @@ def _newton(pre, y0, bars, cpl, rho, eps2, reg, correct=True):
     ridge = 1.0 / rho
     one = jnp.ones_like(mu)
     # G G^T (regularised, factored once) for the exact linearised-equilibrium correction
-    GG = [[_ksum(sum(G[v, i] * G[v, j] for v in range(nv))) for j in range(m)]
-          for i in range(m)]
+    GGa = _ksum(sum(G[v][:, None] * G[v][None] for v in range(nv)))  # (m,m,B)
+    GG = [[GGa[i, j] for j in range(m)] for i in range(m)]
     tr = sum(GG[i][i] for i in range(m))
     dreg = (jnp.maximum(reg, jnp.sqrt(eps)) * tr / m + tiny)
     for i in range(m):
@@ -711,7 +716,7 @@ def _newton(pre, y0, bars, cpl, rho, eps2, reg, correct=True):
         Y = _pull(pre, [y[v] for v in range(nv)], margin)
         T, c = Y[:-1], Y[-1]
         r = _resid(G, w, Y)
-        rn = jnp.sqrt(sum(x * x for x in r))
+        rn = jnp.sqrt(_msum(r * r))
         bar = jnp.where(c_on > 0, jnp.maximum(bar, _KAPPA * rn), bar)
         # per-contact gradient and Hessian
         tl2 = sum(t * t for t in T)
@@ -750,24 +755,20 @@ def _newton(pre, y0, bars, cpl, rho, eps2, reg, correct=True):
         Hs = [[H[a][b] * D[a] * D[b] for b in range(nv)] for a in range(nv)]
         Lc, ic = _chol_l(Hs, [10.0 * eps] * nv)
         # W rows: Lc^-1 D G^T (one list of nv (k,B) arrays per wrench row); h = Lc^-1 D g
-        W = [_fwd_sub(Lc, ic, [D[v] * G[v, row] for v in range(nv)]) for row in range(m)]
+        W = _fwd_sub(Lc, ic, [D[v] * G[v] for v in range(nv)])  # nv x (m,k,B)
         hv = _fwd_sub(Lc, ic, [D[v] * g[v] for v in range(nv)])
-        Sm = [[None] * m for _ in range(m)]
-        for i in range(m):
-            for j in range(i + 1):
-                Sm[i][j] = Sm[j][i] = _ksum(sum(W[i][v] * W[j][v] for v in range(nv)))
-        e = [r[i] - _ksum(sum(W[i][v] * hv[v] for v in range(nv))) for i in range(m)]
-        for i in range(m):
-            Sm[i][i] = Sm[i][i] + ridge
+        Sa = _ksum(sum(W[v][:, None] * W[v][None] for v in range(nv)))  # (m,m,B)
+        e = r - _ksum(sum(W[v] * hv[v] for v in range(nv)))
+        Sm = [[Sa[i, j] + (ridge if i == j else 0.0) for j in range(m)] for i in range(m)]
         Ls, il = _chol_l(Sm, [10.0 * eps * Sm[i][i] + tiny for i in range(m)])
-        nu = _bwd_sub(Ls, il, _fwd_sub(Ls, il, e))
-        z = [hv[v] + sum(W[i][v] * nu[i] for i in range(m)) for v in range(nv)]
+        nu = jnp.stack(_bwd_sub(Ls, il, _fwd_sub(Ls, il, list(e))))
+        z = [hv[v] + _msum(W[v] * nu[:, None]) for v in range(nv)]
         x = _bwd_sub(Lc, ic, z)
         dy = [jnp.where(act, -D[v] * x[v], 0.0) for v in range(nv)]
         if correct:  # dy -= G^T (G G^T)^-1 (G dy + r): a full step then meets G y = -w
             ec = _resid(G, r, dy)
-            cr = _bwd_sub(Lg, ig, _fwd_sub(Lg, ig, ec))
-            dy = [dy[v] - sum(G[v, i] * cr[i] for i in range(m)) for v in range(nv)]
+            cr = jnp.stack(_bwd_sub(Lg, ig, _fwd_sub(Lg, ig, list(ec))))
+            dy = [dy[v] - _msum(G[v] * cr[:, None]) for v in range(nv)]
         # largest step keeping q > 0 and s > 0
         dT, dc = dy[:-1], dy[-1]
         A = mu2 * dc * dc - sum(t * t for t in dT)
@@ -834,7 +835,7 @@ def _ystar(cfg, theta, y0, bars, cpl):
 
 def _ystar_fwd(cfg, theta, y0, bars, cpl):
     pre = _setup(*theta[:8], cfg.planar)
-    y = _newton(pre, y0, bars, cpl, theta[8], theta[9], theta[10])
+    y = _newton(pre, y0, bars, cpl, theta[8], theta[9], theta[10], not cfg.smooth)
     r = _resid(pre["G"], pre["w"], [y[v] for v in range(y.shape[0])])
     rn = jnp.sqrt(sum(x * x for x in r))
     bar = jnp.where(cpl[-1] > 0, jnp.maximum(bars[-1], _KAPPA * rn), bars[-1])
@@ -890,6 +891,8 @@ def _ipm_solve(theta, init_f, bar0, bar_end, bar_warm, tol, eps, iters, planar, 
     n_s = iters - hold
     frac = jnp.linspace(0.0, 1.0, n_s, dtype=dt) if n_s > 1 else jnp.ones((n_s,), dt)
     frac = jnp.concatenate([frac, jnp.ones((hold,), dt)])
+    if smooth:  # the smooth variant stops at a barrier weight >= eps (well-conditioned)
+        bar_end = jnp.maximum(bar_end, eps)
     bars = start[None] * (bar_end / start)[None] ** frac[:, None]  # (T,B)
     cpl = (jnp.arange(iters) < n_s).astype(dt)
     y = _ystar(cfg, theta, y0, bars, cpl)
