@@ -80,6 +80,9 @@ def register(subparsers: Any) -> None:
                    help="simulator of --check (auto: mjx on an accelerator, else C mujoco)")
     p.add_argument("--check-randomise", type=nonneg_int, default=8, metavar="N",
                    help="randomised worlds of --check besides the nominal one (default 8)")
+    p.add_argument("--mu-margin", type=positive_float, default=1.0, metavar="F",
+                   help="plan with friction coefficients scaled by F in (0, 1] (forces off "
+                        "the cone edge: a physics check needs about 0.8 or less; default 1)")
     p.add_argument("--polish", action="store_true",
                    help="refine the best plan with optax (speeds, initial contacts); "
                         "before/after in summary.json")
@@ -177,6 +180,8 @@ def run(args: argparse.Namespace) -> int:
     if args.planner == "global" or (args.planner == "auto" and global_plan.needs_global(scene)):
         return global_plan.run_command(args, scene, scene_path, out, t_start)
     chains = 1 if args.mode == "single" else args.chains
+    if not 0 < args.mu_margin <= 1:
+        raise user_error("", "--mu-margin", args.mu_margin, "a number in (0, 1]")
     if args.mode == "tempering" and chains % TEMPERING_REPLICAS:
         raise user_error("", "--chains", chains,
                          f"a multiple of {TEMPERING_REPLICAS} with --mode tempering")
@@ -203,6 +208,7 @@ def run(args: argparse.Namespace) -> int:
         "command": "plan", "argv": sys.argv[1:], "scene_file": str(scene_path),
         "scene": scene.name, "out": str(out), "chains": chains, "seed": args.seed,
         "steps": steps, "mode": args.mode, "schedule": args.schedule, "t0": args.t0,
+        "mu_margin": args.mu_margin, "polish": bool(args.polish), "check": bool(args.check),
         "t_end": args.t_end, "chunk": args.chunk, "top": args.top, "force": bool(args.force),
         "plots": not args.no_plots,
     }
@@ -240,6 +246,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         try:
             extra = {} if args.top is None else {"top": args.top}
+            if args.mu_margin != 1.0:
+                extra["problem_options"] = {"mu_margin": args.mu_margin}
             plan = local_plan.plan(scene, chains=chains, seed=args.seed, steps=steps,
                                    schedule=schedule, mode=args.mode, chunk=args.chunk,
                                    callback=callback, **extra)
@@ -248,7 +256,8 @@ def run(args: argparse.Namespace) -> int:
         d = plan_to_dict(plan)
         polish_info = None
         if args.polish:
-            plan, d, polish_info = polish_step(plan, d, out, args.polish_steps)
+            plan, d, polish_info = polish_step(plan, d, out, args.polish_steps,
+                                               args.mu_margin)
             if (out / "plan_unpolished.json").is_file():
                 outputs["plan_unpolished.json"] = str(out / "plan_unpolished.json")
         robot_info = None
@@ -384,14 +393,27 @@ def check_step(out: Path, args: argparse.Namespace, timing_error: str | None) ->
     return v
 
 
-def polish_step(plan: Any, d: dict, out: Path, steps: int | None) -> tuple[Any, dict, dict]:
+def polish_step(plan: Any, d: dict, out: Path, steps: int | None,
+                mu_margin: float = 1.0) -> tuple[Any, dict, dict]:
     """``--polish``: optax refinement of the best plan (jaxdex.polish). Returns (plan, plan
     dict, report); the polished plan replaces the annealed one only when it is accepted
-    (still feasible and not worse), and then the annealed one goes to plan_unpolished.json."""
+    (still feasible and not worse), and then the annealed one goes to plan_unpolished.json.
+    A failure of the polisher is reported (stderr, summary.json) and keeps the plan."""
     from jaxdex import polish
 
-    kw = {} if steps is None else {"steps": steps}
-    res = polish.polish_plan(plan, **kw)
+    kw: dict[str, Any] = {} if steps is None else {"steps": steps}
+    try:
+        import jax.numpy as jnp
+
+        from jaxdex.problem import build_problem
+
+        dtype = jnp.dtype((plan.config or {}).get("dtype", "float32"))
+        kw["problem"] = build_problem(plan.scene, dtype=dtype, mu_margin=mu_margin)
+        res = polish.polish_plan(plan, **kw)
+    except Exception as exc:  # the annealed plan must not be lost
+        msg = f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+        sys.stderr.write(f"jaxdex plan: warning: polishing failed ({msg}); plan kept\n")
+        return plan, d, {"accepted": False, "error": msg}
     info = dict(res.report)
     if res.accepted:
         write_plan(out / "plan_unpolished.json", d)

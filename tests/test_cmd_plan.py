@@ -98,6 +98,7 @@ def test_unknown_option(tmp_path):
     (["--seed", "x"], "--seed"),
     (["--mode", "fast"], "--mode"),
     (["--mode", "tempering", "--chains", "12"], "multiple of 8"),
+    (["--mu-margin", "1.5"], "--mu-margin"),
 ])
 def test_bad_option_values(tmp_path, args, needle):
     msg = one_line_error(jaxdex_cli("plan", SCENE, *args, "--out", tmp_path / "o"))
