@@ -31,8 +31,8 @@ from jaxdex.jaxsetup import enable_compilation_cache
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results"
-METRICS = ("feasible", "force_exact", "force_relaxed", "residual_relaxed", "cone_margin",
-           "energy_smooth", "check_nominal_pass", "check_pass", "check_pos_err_mm",
+METRICS = ("feasible", "phases_ok", "force_exact", "force_relaxed", "residual_relaxed",
+           "cone_margin", "energy_smooth", "check_nominal_pass", "check_pass", "check_pos_err_mm",
            "check_ang_err_deg")
 
 
@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
                 t0 = time.perf_counter()
                 res = polish.polish_plan(plan, steps=psteps)
                 pol_s = time.perf_counter() - t0
-                variants = {"annealed": plan, "polished": res.plan if res.accepted else None}
+                variants = {"annealed": plan, "polished_candidate": res.candidate}
                 base = {"scene": name, "seed": seed, "chains": chains, "steps": steps,
                         "polish_steps": psteps}
                 rows += [base | {"variant": "both", "metric": "accepted",
@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
                          base | {"variant": "polished_candidate", "metric": "start_shift_max",
                                  "value": res.report["start_shift_max"]}]
                 for vname, key in (("annealed", "before"), ("polished_candidate", "after")):
-                    for m in METRICS[:6]:
+                    for m in METRICS[:7]:
                         v = res.report[key][m]
                         rows.append(base | {"variant": vname, "metric": m,
                                             "value": float("nan") if v is None else float(v)})
@@ -139,14 +139,15 @@ def main(argv: list[str] | None = None) -> int:
         f"- command: `.venv/bin/python benchmarks/polish.py {' '.join(argv or sys.argv[1:])}`",
         f"- planner: {chains} chains x {steps} steps; polish: {psteps} Adam steps; check: C "
         f"MuJoCo, nominal + {rnd} randomised worlds",
-        "- polished_candidate = the optimiser's best iterate (exact check numbers); "
-        "polished = the plan that replaces the annealed one (only when accepted: feasible "
-        "and exact force not larger)", "",
-        "| scene | seed | metric | annealed | polished_candidate | polished | both |",
-        "|---|---|---|---|---|---|---|",
+        "- polished_candidate = the optimiser's best iterate (exact Clarabel numbers, physics "
+        "check); it replaces the annealed plan only when accepted (feasible and exact force "
+        "not larger). force_exact sums Clarabel's totals over phases 1..n: comparable only "
+        "when every phase is feasible (phases_ok = n + 1)", "",
+        "| scene | seed | metric | annealed | polished_candidate | both |",
+        "|---|---|---|---|---|---|",
     ]
     for (sc, sd, m), v in table.items():
-        cells = [v.get(k) for k in ("annealed", "polished_candidate", "polished", "both")]
+        cells = [v.get(k) for k in ("annealed", "polished_candidate", "both")]
         lines.append(f"| {sc} | {sd} | {m} | " + " | ".join(
             "" if c is None else f"{c:.4g}" for c in cells) + " |")
     (out / f"{stem}.md").write_text("\n".join(lines) + "\n")

@@ -9,7 +9,7 @@ continuous parameters through the smooth energy ``kernels.energy.energy_smooth``
   2D: eta[..., 1:2]), moved by at most ``max_shift`` chart units per coordinate (a box
   trust region: the polished start grasp stays near the scene's).
 
-Adam steps on the smooth energy, each followed by the projection onto these boxes; the
+Adam steps (optax) on the smooth energy, each followed by the projection onto these boxes; the
 best iterate (lowest smooth energy) is re-rolled out (``energy.breakdown``) and its forces
 re-solved EXACTLY with Clarabel (``local_plan.exact_phases``, SOC cones) like the
 planner's own final check. The polished plan is ``accepted`` when every phase is still
@@ -61,10 +61,12 @@ class PolishParams(NamedTuple):
 @dataclasses.dataclass
 class PolishResult:
     """plan: the polished plan (jaxdex.local_plan.Plan) when accepted, else the input;
-    accepted; speed (n, k); eta0 (k, E); trace (steps + 1,) smooth energy per iterate;
-    report: before/after numbers (see the module docstring)."""
+    candidate: the polished plan whether accepted or not; accepted; speed (n, k); eta0
+    (k, E); trace (steps + 1,) smooth energy per iterate; report: before/after numbers
+    (see the module docstring)."""
 
     plan: Any
+    candidate: Any
     accepted: bool
     speed: np.ndarray
     eta0: np.ndarray
@@ -132,42 +134,47 @@ def apply_params(static: Any, arr: Any, p: PolishParams) -> Any:
 
 
 @cache
-def _fns(static: Any, steps: int, lr: float, max_shift: float, iters: int | None) -> Any:
-    """Jitted (optimise, breakdown) for one static problem and optimiser setting."""
-    opt = optax.adam(lr)
+def value_and_grad_fn(static: Any, iters: int | None = None) -> Any:
+    """Jitted ``(p, arr, V) -> (smooth energy, gradient pytree)`` for one static problem."""
 
     def loss(p: PolishParams, arr: Any, V: Any) -> Any:
         return smooth_energy(static, apply_params(static, arr, p), V, p.speed, iters)
 
-    grad = jax.value_and_grad(loss)
+    return jax.jit(jax.value_and_grad(loss))
 
-    def project(p: PolishParams) -> PolishParams:
-        return PolishParams(jnp.clip(p.speed, 0.0, 1.0), jnp.clip(p.duv, -max_shift, max_shift))
 
-    def optimise(p0: PolishParams, arr: Any, V: Any) -> tuple[PolishParams, Any]:
-        def body(carry, _):
-            p, s, best_p, best_e = carry
-            e, g = grad(p, arr, V)
-            g = jax.tree.map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), g)
-            better = e < best_e
-            best_p = jax.tree.map(lambda a, b: jnp.where(better, a, b), p, best_p)
-            best_e = jnp.where(better, e, best_e)
-            upd, s = opt.update(g, s, p)
-            p = project(optax.apply_updates(p, upd))
-            return (p, s, best_p, best_e), e
-
-        inf = jnp.asarray(jnp.inf, p0.speed.dtype)
-        (p, _, best_p, best_e), trace = jax.lax.scan(
-            body, (p0, opt.init(p0), p0, inf), None, length=steps)
-        e_last = loss(p, arr, V)
-        better = e_last < best_e
-        best_p = jax.tree.map(lambda a, b: jnp.where(better, a, b), p, best_p)
-        return best_p, jnp.concatenate([trace, e_last[None]])
-
+@cache
+def _breakdown_fn(static: Any) -> Any:
     def breakdown(p: PolishParams, arr: Any, V: Any) -> dict:
         return ken.breakdown(static, apply_params(static, arr, p), V, speed=p.speed)
 
-    return jax.jit(optimise), jax.jit(breakdown), jax.jit(loss)
+    return jax.jit(breakdown)
+
+
+def optimise(static: Any, arr: Any, V: Any, p0: PolishParams, cfg: PolishConfig
+             ) -> tuple[PolishParams, np.ndarray]:
+    """Projected Adam on the smooth energy from p0: (best iterate, energies (steps + 1,)).
+
+    One compiled function (the jitted value and gradient); the Adam update and the
+    projection are a few small eager operations per step."""
+    vg = value_and_grad_fn(static, cfg.iters)
+    opt = optax.adam(cfg.lr)
+    state = opt.init(p0)
+    p, best_p, best_e, trace = p0, p0, np.inf, []
+    for it in range(int(cfg.steps) + 1):
+        e, g = vg(p, arr, V)
+        e = float(e)
+        trace.append(e)
+        if e < best_e:
+            best_p, best_e = p, e
+        if it == cfg.steps:
+            break
+        g = jax.tree.map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), g)
+        upd, state = opt.update(g, state, p)
+        p = optax.apply_updates(p, upd)
+        p = PolishParams(jnp.clip(p.speed, 0.0, 1.0),
+                         jnp.clip(p.duv, -cfg.max_shift, cfg.max_shift))
+    return best_p, np.asarray(trace, np.float64)
 
 
 def _cone_margin(forces: np.ndarray, normals: np.ndarray, mu: np.ndarray,
@@ -221,8 +228,10 @@ def plan_for(problem: Any, V: Any, *, seed: int = 0, energy: float = float("nan"
 
     st, arr = problem.static, problem.arrays
     V = np.asarray(V, np.int32)
-    bd = jax.tree.map(np.asarray, jax.jit(
-        lambda a, v: ken.breakdown(st, a, v))(arr, jnp.asarray(V)))
+    p0 = PolishParams(jnp.ones((st.n, st.k), arr.eta0.dtype),
+                      jnp.zeros((st.k, _uv_slice(st.dim).stop - _uv_slice(st.dim).start),
+                                arr.eta0.dtype))
+    bd = jax.tree.map(np.asarray, _breakdown_fn(st)(p0, arr, jnp.asarray(V)))
     ev = _evaluate(problem, bd)
     symbols = np.asarray(st.symbols, dtype=object)
     terms = {"force_exact": ev["force_exact"], "force_relaxed": ev["force_relaxed"],
@@ -261,11 +270,9 @@ def polish_plan(plan: Any, *, problem: Any = None, config: PolishConfig = DEFAUL
     V = jnp.asarray(plan.V, jnp.int32)
     d = _uv_slice(st.dim).stop - _uv_slice(st.dim).start
     p0 = PolishParams(jnp.ones((st.n, st.k), dt), jnp.zeros((st.k, d), dt))
-    optimise, breakdown, loss = _fns(st, int(cfg.steps), float(cfg.lr), float(cfg.max_shift),
-                                     cfg.iters)
+    breakdown = _breakdown_fn(st)
     t0 = time.perf_counter()
-    p, trace = optimise(p0, arr, V)
-    trace = np.asarray(trace, np.float64)
+    p, trace = optimise(st, arr, V, p0, cfg)
     opt_s = time.perf_counter() - t0
     bd0 = jax.tree.map(np.asarray, breakdown(p0, arr, V))
     bd1 = jax.tree.map(np.asarray, breakdown(p, arr, V))
@@ -278,7 +285,7 @@ def polish_plan(plan: Any, *, problem: Any = None, config: PolishConfig = DEFAUL
     report = {
         "accepted": accepted, "steps": int(cfg.steps), "lr": float(cfg.lr),
         "max_shift": float(cfg.max_shift), "optimise_s": opt_s,
-        "before": _numbers(ev0, trace[0]), "after": _numbers(ev1, float(loss(p, arr, V))),
+        "before": _numbers(ev0, trace[0]), "after": _numbers(ev1, float(np.min(trace))),
         "speed_min": float(speed.min()), "speed_mean": float(speed.mean()),
         "start_shift_max": float(np.max(np.abs(np.asarray(p.duv)))),
     }
@@ -287,26 +294,26 @@ def polish_plan(plan: Any, *, problem: Any = None, config: PolishConfig = DEFAUL
                                  1.0 - a["force_exact"] / b["force_exact"])
     report["residual_reduction"] = (None if not b["residual_relaxed"] else
                                     1.0 - a["residual_relaxed"] / b["residual_relaxed"])
-    new = plan
-    if accepted:
-        terms = dict(plan.terms)
-        terms.update(force_exact=ev1["force_exact"], force_relaxed=ev1["force_relaxed"],
-                     residual=bd1["rel_residual"].tolist(), exact_feasible=ev1["feas"].tolist(),
-                     polish={"speed": speed.tolist(),
-                             "eta0": np.asarray(prob1.arrays.eta0, np.float64).tolist()})
-        extra = {}
-        if hasattr(plan, "uv") and "uv" in bd1:
-            extra["uv"] = np.asarray(bd1["uv"], np.float64)
-        new = dataclasses.replace(
-            plan, feasible=ev1["feasible"], contact_point=np.asarray(bd1["point"], np.float64),
-            normal=np.asarray(bd1["normal"], np.float64),
-            tip_center=np.asarray(bd1["tip_center"], np.float64),
-            tip_quaternion=np.asarray(bd1["tip_quat"], np.float64), forces=ev1["forces"],
-            phase_ok=ev1["phase_ok"], goal_reached=ev1["goal_ok"], exact_status=ev1["status"],
-            relaxed_forces=np.asarray(bd1["forces"], np.float64), terms=terms, **extra)
-    return PolishResult(new, accepted, speed, np.asarray(prob1.arrays.eta0, np.float64), trace,
-                        report)
+    # the candidate plan (replaces the input only when accepted)
+    terms = dict(plan.terms)
+    terms.update(force_exact=ev1["force_exact"], force_relaxed=ev1["force_relaxed"],
+                 residual=bd1["rel_residual"].tolist(), exact_feasible=ev1["feas"].tolist(),
+                 polish={"speed": speed.tolist(),
+                         "eta0": np.asarray(prob1.arrays.eta0, np.float64).tolist()})
+    extra = {}
+    if hasattr(plan, "uv") and "uv" in bd1:
+        extra["uv"] = np.asarray(bd1["uv"], np.float64)
+    new = dataclasses.replace(
+        plan, feasible=ev1["feasible"], contact_point=np.asarray(bd1["point"], np.float64),
+        normal=np.asarray(bd1["normal"], np.float64),
+        tip_center=np.asarray(bd1["tip_center"], np.float64),
+        tip_quaternion=np.asarray(bd1["tip_quat"], np.float64), forces=ev1["forces"],
+        phase_ok=ev1["phase_ok"], goal_reached=ev1["goal_ok"], exact_status=ev1["status"],
+        relaxed_forces=np.asarray(bd1["forces"], np.float64), terms=terms, **extra)
+    return PolishResult(new if accepted else plan, new, accepted, speed,
+                        np.asarray(prob1.arrays.eta0, np.float64), trace, report)
 
 
 __all__ = ["DEFAULT_CONFIG", "PolishConfig", "PolishParams", "PolishResult", "apply_params",
-           "polish_plan", "smooth_energy", "workspace_distance"]
+           "optimise", "plan_for", "polish_plan", "smooth_energy", "value_and_grad_fn",
+           "workspace_distance"]
