@@ -27,7 +27,11 @@ Cost = motion length (|dp| + L |dtheta|, L the object's bounding radius) + ``w_e
 Kf * sum of contact force magnitudes over the edge's phases + ``w_reloc`` * Krel per
 relocation; the heuristic |p - p_goal| + L angle(q, q_goal) is admissible and consistent
 (each motion edge costs at least its length, the metric obeys the triangle inequality).
-``epsilon > 1`` turns A* into weighted A* (faster, cost within epsilon of optimal).
+``epsilon > 1`` turns A* into weighted A* (faster, cost within epsilon of optimal). The
+open list orders f in buckets of half a relocation cost and, inside a bucket, prefers grasps
+that can carry further toward the goal (:meth:`GlobalPlanner.potential`); with the
+``relocation_top`` pruning of landings this makes the result optimal only up to one bucket
+on the pruned graph (exhaustion on the pruned graph is reported as unsolvable).
 
 The result (:class:`GlobalPlan`) carries the per-phase arrays of a local ``Plan`` plus
 ``obstacle_contacts``, ``subgoals`` and ``relocations``, so :func:`jaxdex.planjson
