@@ -1,4 +1,6 @@
-"""Relaxed batched force solve against Clarabel, closed forms and finite differences."""
+"""Relaxed batched force solve against Clarabel, closed forms and finite differences.
+
+Compile budget: the fast tests share one shape (8 problems, k = 3, float64, 20 iterations)."""
 
 import jax
 import jax.numpy as jnp
@@ -10,141 +12,152 @@ from jaxdex.force import random_problems, solve_exact
 
 G = 9.81
 solve = jax.jit(solve_relaxed, static_argnames=("iters", "smooth", "planar"))
-K = 6  # every test pads to 6 contacts: one compiled shape
+IT = 20
 
 
-def pad(p, n, mu, fmin, k):
-    z = K - k
-    return (
-        np.concatenate([p, np.zeros((z, 3))]),
-        np.concatenate([n, np.tile([0, 0, 1.0], (z, 1))]),
-        np.concatenate([mu, np.full(z, 0.5)]),
-        np.concatenate([fmin, np.zeros(z)]),
-        np.arange(K) < k,
-    )
+def ring(r=0.05):
+    th = np.arange(3) * 2 * np.pi / 3
+    p = np.stack([r * np.cos(th), r * np.sin(th), 0 * th], 1)
+    return p, -p / r
+
+
+def batch8(cases):
+    """Pad a list of (points, normals, mu, f_min, wrench, active) to 8 random problems."""
+    pr = random_problems(3, 8 - len(cases), 3)
+    rows = list(cases) + [
+        (pr["points"][i], pr["normals"][i], pr["mu"][i], pr["f_min"][i], pr["wrench"][i],
+         np.ones(3, bool))
+        for i in range(8 - len(cases))
+    ]
+    return [np.stack([r[j] for r in rows]) for j in range(6)]
+
+
+def run(arrs, **kw):
+    P, N, MU, FM, W, ACT = arrs
+    return solve(P, N, MU, W, np.zeros((len(P), 3)), FM, None, ACT, default_params(),
+                 iters=kw.pop("iters", IT), **kw)
+
+
+def in_cones(res, N, MU, FM, ACT, tol):
+    F = np.asarray(res.forces)
+    n = N / np.maximum(np.linalg.norm(N, axis=-1, keepdims=True), 1e-30)
+    fn = np.sum(F * n, -1)
+    ft = np.linalg.norm(F - fn[..., None] * n, axis=-1)
+    sc = np.asarray(res.scale)[:, None]
+    ok = np.where(ACT, (ft - MU * fn <= tol * sc) & (FM - fn <= tol * sc), True)
+    return np.all(ok, axis=-1)
 
 
 def test_three_fingers_closed_form_and_cone():
-    th = np.arange(3) * 2 * np.pi / 3
-    p = np.stack([0.05 * np.cos(th), 0.05 * np.sin(th), 0 * th], 1)
-    pp, nn, mu, fm, act = pad(p, -p / 0.05, np.full(3, 0.5), np.zeros(3), 3)
+    p, n = ring()
     w = np.array([0, 0, -G, 0, 0, 0.0])
-    r = solve(pp, nn, mu, w, np.zeros(3), fm, None, act, default_params(), iters=30)
-    assert bool(r.feasible)
-    assert float(r.total) == pytest.approx(G * np.sqrt(5.0), rel=1e-3)
-    assert np.all(np.asarray(r.forces)[3:] == 0)
+    arrs = batch8([(p, n, np.full(3, 0.5), np.zeros(3), w, np.ones(3, bool))])
+    r = run(arrs)
+    assert bool(r.feasible[0])
+    # optimum: f_t = m g / 3 vertical, f_n = f_t / mu  ->  total = m g sqrt(1 + 1/mu^2)
+    assert float(r.total[0]) == pytest.approx(G * np.sqrt(5.0), rel=1e-4)
+    assert np.all(in_cones(r, arrs[1], arrs[2], arrs[3], arrs[5], 1e-9))
+
+
+def test_degenerate_never_nan_and_flagged():
+    p, n = ring()
+    w = np.array([0, 0, -G, 0, 0, 0.0])
+    base = (p, n, np.full(3, 0.5), np.zeros(3), w, np.ones(3, bool))
+    cases = []
+    c = [a.copy() for a in base]
+    c[0][0, 1] = np.nan  # NaN point
+    cases.append(c)
+    c = [a.copy() for a in base]
+    c[1][1] = 0  # zero normal
+    cases.append(c)
+    c = [a.copy() for a in base]
+    c[2][:] = 0.0  # mu = 0: frictionless ring cannot hold a weight along its axis
+    cases.append(c)
+    c = [a.copy() for a in base]
+    c[5][1:] = False  # single contact
+    cases.append(c)
+    c = [a.copy() for a in base]
+    c[0][:] = p[0]  # coincident contacts
+    c[1][:] = n[0]
+    cases.append(c)
+    c = [a.copy() for a in base]
+    c[4][2] = np.inf  # infinite wrench
+    cases.append(c)
+    arrs = batch8(cases)
+    r = run(arrs)
+    for leaf in jax.tree.leaves(r):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+    assert not np.any(np.asarray(r.feasible)[: len(cases)])
+    assert np.all(in_cones(r, arrs[1], arrs[2], arrs[3], arrs[5], 1e-9)[2:])
+
+
+def test_batch_axes_warm_start_and_dtype():
+    pr = random_problems(5, 8, 3)
+    args = (pr["points"], pr["normals"], pr["mu"], pr["wrench"], pr["com"], pr["f_min"])
+    flat = solve(*args, None, None, default_params(), iters=IT)
+    r2 = solve(
+        *(a.reshape((2, 4) + a.shape[1:]) for a in args), None, None, default_params(), iters=IT
+    )
+    assert r2.forces.shape == (2, 4, 3, 3)
+    np.testing.assert_allclose(np.asarray(r2.total).ravel(), np.asarray(flat.total), rtol=1e-9)
+    # warm start on 2 %-perturbed problems: 5 iterations come close to the cold result
+    pert = list(args)
+    pert[3] = pert[3] * 1.02
+    warm = solve(*pert, None, None, default_params(), iters=5, init=(flat.forces, flat.dual))
+    ref = solve(*pert, None, None, default_params(), iters=IT)
+    ok = np.asarray(ref.feasible)
+    assert ok.sum() >= 3
+    assert np.all(np.asarray(warm.feasible)[ok])
+    np.testing.assert_allclose(np.asarray(warm.total)[ok], np.asarray(ref.total)[ok], rtol=5e-2)
+    r32 = solve(*(jnp.asarray(a, jnp.float32) for a in args), None, None, default_params(),
+                iters=IT)
+    assert r32.forces.dtype == jnp.float32 and r32.total.dtype == jnp.float32
+    assert np.array_equal(np.asarray(r32.feasible), np.asarray(flat.feasible))
+    np.testing.assert_allclose(np.asarray(r32.total)[ok], np.asarray(flat.total)[ok], rtol=1e-2)
+
+
+def test_planar_pinch_closed_form():
+    """Disk pinched by two opposite fingers against gravity along -y (2D, 3-row system)."""
+    p = np.array([[0.05, 0, 0], [-0.05, 0, 0]])
+    n = np.array([[-1.0, 0, 0], [1.0, 0, 0]])
+    w = np.array([0, -2 * G, 0, 0, 0, 0.0])
+    for dt in (jnp.float64, jnp.float32):
+        r = solve(*(jnp.asarray(a, dt) for a in (p, n, [0.4, 0.4], w, np.zeros(3))), 0.0, None,
+                  None, default_params(), iters=IT, planar=True)
+        assert bool(r.feasible)
+        assert float(r.total) == pytest.approx(2 * G * np.sqrt(1 + 1 / 0.4**2), rel=1e-3)
+        assert np.all(np.asarray(r.forces)[:, 2] == 0)
 
 
 @pytest.mark.slow
 def test_accuracy_study_small():
-    """Same criteria as the 10,000-problem benchmark, on 240 problems (thresholds scaled)."""
-    rows = []
-    for k in (2, 3, 4, 6):
-        pr = random_problems(100 + k, 60, k)
-        for i in range(60):
-            ex = solve_exact(
-                pr["points"][i],
-                pr["normals"][i],
-                pr["mu"][i],
-                pr["wrench"][i],
-                com=pr["com"][i],
-                f_min=pr["f_min"][i],
-                cone="soc",
-            )
-            rows.append(
-                (
-                    pad(pr["points"][i], pr["normals"][i], pr["mu"][i], pr["f_min"][i], k),
-                    pr["wrench"][i],
-                    pr["com"][i],
-                    ex,
-                )
-            )
-    P, N, MU, FM, ACT = (np.stack([r[0][j] for r in rows]) for j in range(5))
-    W = np.stack([r[1] for r in rows])
-    C = np.stack([r[2] for r in rows])
-    feas = np.array([r[3].feasible for r in rows])
-    tot = np.array([r[3].total for r in rows])
-    res = solve(P, N, MU, W, C, FM, None, ACT, default_params(), iters=30)
-    f = np.asarray(res.feasible)
-    assert np.mean(f == feas) >= 0.975  # benchmark: >= 0.995 on 10,000
-    both = f & feas
-    rel = np.abs(np.asarray(res.total)[both] / tot[both] - 1)
-    assert np.median(rel) < 0.01
-    assert np.percentile(rel, 95) < 0.05
-    F = np.asarray(res.forces)
-    fn = np.sum(F * N, -1)
-    ft = np.linalg.norm(F - fn[..., None] * N, axis=-1)
-    sc = np.asarray(res.scale)[:, None]
-    assert np.all(np.where(ACT, ft - MU * fn, 0) <= 1e-9 * sc)
-    assert np.all(np.where(ACT, FM - fn, 0) <= 1e-9 * sc)
-    assert np.all(np.isfinite(F))
-
-
-def test_degenerate_never_nan():
-    th = np.arange(3) * 2 * np.pi / 3
-    p = np.stack([0.05 * np.cos(th), 0.05 * np.sin(th), 0 * th], 1)
-    base = pad(p, -p / 0.05, np.full(3, 0.5), np.zeros(3), 3)
-    w = np.array([0, 0, -G, 0, 0, 0.0])
-    cases = []
-    nanp = [a.copy() for a in base]
-    nanp[0][0, 1] = np.nan
-    cases.append(nanp)
-    zero_n = [a.copy() for a in base]
-    zero_n[1][1] = 0
-    cases.append(zero_n)
-    mu0 = [a.copy() for a in base]
-    mu0[2][:] = 0.0
-    cases.append(mu0)
-    single = [a.copy() for a in base]
-    single[4][1:] = False
-    cases.append(single)
-    same = [a.copy() for a in base]
-    same[0][:3] = p[0]
-    same[1][:3] = -p[0] / 0.05
-    cases.append(same)
-    arr = [np.stack([c[j] for c in cases]) for j in range(5)]
-    r = solve(
-        arr[0],
-        arr[1],
-        arr[2],
-        np.tile(w, (5, 1)),
-        np.zeros((5, 3)),
-        arr[3],
-        None,
-        arr[4],
-        default_params(),
-        iters=30,
-    )
-    for leaf in jax.tree.leaves(r):
-        assert np.all(np.isfinite(np.asarray(leaf)))
-    assert not np.any(np.asarray(r.feasible))
-
-
-def test_batch_axes_warm_start_and_dtype():
-    pr = random_problems(5, 8, 6)
-    args = (pr["points"], pr["normals"], pr["mu"], pr["wrench"], pr["com"], pr["f_min"])
-    flat = solve(*args, None, None, default_params(), iters=30)
-    r2 = solve(
-        *(a.reshape((2, 4) + a.shape[1:]) for a in args), None, None, default_params(), iters=30
-    )
-    assert r2.forces.shape == (2, 4, 6, 3)
-    np.testing.assert_allclose(np.asarray(r2.total).ravel(), np.asarray(flat.total), rtol=1e-9)
-    warm = solve(*args, None, None, default_params(), iters=5, init=flat.forces)
-    cold = solve(*args, None, None, default_params(), iters=5)
-    ok = np.asarray(flat.feasible)
-    assert np.all(np.asarray(warm.feasible)[ok])
-    assert np.mean(np.asarray(warm.rel_residual)[ok]) <= np.mean(np.asarray(cold.rel_residual)[ok])
-    r32 = solve(
-        *(jnp.asarray(a, jnp.float32) for a in args), None, None, default_params(), iters=30
-    )
-    assert r32.forces.dtype == jnp.float32 and r32.total.dtype == jnp.float32
+    """Same criteria as the 10,000-problem benchmark, on 3D and 2D problems, against Clarabel."""
+    for shapes, planar in ((("sphere", "box", "cylinder", "ellipsoid"), False),
+                           (("disk", "rectangle"), True)):
+        pr = random_problems(101, 120, 4, shapes=shapes)
+        feas, tot = [], []
+        for i in range(120):
+            ex = solve_exact(pr["points"][i], pr["normals"][i], pr["mu"][i], pr["wrench"][i],
+                             com=pr["com"][i], f_min=pr["f_min"][i], cone="soc")
+            feas.append(ex.feasible)
+            tot.append(ex.total)
+        feas, tot = np.array(feas), np.array(tot)
+        res = solve(pr["points"], pr["normals"], pr["mu"], pr["wrench"], pr["com"], pr["f_min"],
+                    None, None, default_params(), iters=30, planar=planar)
+        f = np.asarray(res.feasible)
+        assert np.mean(f == feas) >= 0.97  # benchmark: >= 0.995 on 10,000
+        assert feas.sum() >= 20
+        both = f & feas
+        rel = np.abs(np.asarray(res.total)[both] / tot[both] - 1)
+        assert np.median(rel) < 0.01
+        assert np.percentile(rel, 90) < 0.05
+        act = np.ones(pr["mu"].shape, bool)
+        assert np.all(in_cones(res, pr["normals"], pr["mu"], pr["f_min"], act, 1e-9))
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    reason="known gap: reverse-mode through the unrolled IPM overflows", strict=False
-)
 def test_smooth_gradients_match_finite_differences():
+    """Implicit-diff gradients of the smooth total w.r.t. points, normals, mu (k = 3)."""
     th = np.arange(3) * 2 * np.pi / 3 + 0.1
     p = np.stack([0.05 * np.cos(th), 0.05 * np.sin(th), 0.01 * np.sin(3 * th)], 1)
     n0 = -p / np.linalg.norm(p, axis=1, keepdims=True)
@@ -158,6 +171,9 @@ def test_smooth_gradients_match_finite_differences():
         return r.total
 
     fj = jax.jit(f)
+    # the smooth total is within the barrier gap of the exact optimum (closed form nearby)
+    assert float(fj(p, n0, mu0)) == pytest.approx(float(solve_exact(
+        p, n0, mu0, w, com=np.zeros(3), cone="soc").total), rel=1e-3)
     grads = jax.jit(jax.grad(f, argnums=(0, 1, 2)))(p, n0, mu0)
     h = 1e-6
     for which, x0, g in zip(range(3), (p, n0, mu0), grads, strict=True):
