@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/global_plan.py           # gait and wall 10 seeds, table 3
     .venv/bin/python benchmarks/global_plan.py --quick   # 1 seed of gait and wall, ablations
-    .venv/bin/python benchmarks/global_plan.py --seeds 10 --scenes table_pseudo_agent
+    .venv/bin/python benchmarks/global_plan.py --seeds 10 --scenes table_pseudo_agent \
+        --no-ablations --stem global_plan.table10   # the acceptance count for the table
 
 Every run is ``jaxdex.global_plan.plan(scene, seed=s)`` (A*, relocation, pseudo-agents,
 default options, 600 s limit); "valid" = ``jaxdex.validate`` passes on the plan.json dict.
@@ -61,6 +62,7 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=None, help="seeds per scene")
     ap.add_argument("--scenes", type=str, default=None, help="comma list")
     ap.add_argument("--no-ablations", action="store_true")
+    ap.add_argument("--stem", default=None, help="result file stem (default global_plan)")
     args = ap.parse_args()
     seeds = dict(FULL_SEEDS)
     if args.quick:
@@ -81,7 +83,7 @@ def main() -> int:
             rows.append(run_one(name, variant, 0, ov))
             print(rows[-1], flush=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    stem = "global_plan.quick" if args.quick else "global_plan"
+    stem = args.stem or ("global_plan.quick" if args.quick else "global_plan")
     with open(RESULTS / f"{stem}.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=FIELDS)
         w.writeheader()
