@@ -7,6 +7,9 @@ constant-jerk pieces computed by the jitted kernels in ``jaxdex.kernels.msrs`` (
 module for the method). Several robots share one lambda: ``plan_multi`` concatenates
 their joints, so all joints stay synchronised.
 
+The limits rest on rigorous per-cell derivative bounds (no sampled repair step);
+``Trajectory.max_ratio`` samples the result against the limits on first use.
+
 Precision: the kernels run in float64 inside a local ``jax.enable_x64(True)`` context;
 the global flag is not touched. Padding (so that few shapes are compiled): paths are
 padded with zero-length cells at the end to the next power of two >= 32 cells, and
@@ -25,9 +28,10 @@ late (no spline boundary left on the unchanged part of the path).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from functools import cache, partial
+from functools import cache, cached_property, partial
 from typing import Any
 
 import jax
@@ -79,10 +83,36 @@ class Trajectory:
     duration: float
     splines: list[Spline]
     time_original: float
-    max_ratio: float
     switch_time: float | None = None
     rounds: int = 2
     meta: dict = field(default_factory=dict)
+
+    @cached_property
+    def max_ratio(self) -> float:
+        """Largest joint |qd|/vmax, |qdd|/amax, |qddd|/jmax over 8 samples in every
+        constant-jerk piece (ends approached from inside); computed on first use."""
+        dur = np.diff(np.concatenate([self.t0, [self.duration]]))
+        frac = np.linspace(0.0, 1.0, 8)
+        i = np.repeat(np.arange(len(self.t0)), 8)
+        x = (dur[:, None] * frac).ravel()
+        v0, a0, j = self.v0[i], self.a0[i], self.jerk[i]
+        lam = self.lam0[i] + v0 * x + a0 * x**2 / 2 + j * x**3 / 6
+        ld = (v0 + a0 * x + j * x**2 / 2)[:, None]
+        ldd = (a0 + j * x)[:, None]
+        lddd = j[:, None]
+        # each piece on the path cell of its midpoint (a piece never crosses a stop)
+        xm = dur / 2
+        mid = self.lam0 + self.v0 * xm + self.a0 * xm**2 / 2 + self.jerk * xm**3 / 6
+        cell = np.clip(np.searchsorted(self.path.breaks, mid, side="right") - 1, 0,
+                       self.path.pieces - 1)[i]
+        xs = lam - self.path.breaks[cell]
+        c = self.path.coefs[cell]
+        q1, q2, q3 = (sum(math.perm(m, k) * c[:, m] * (xs ** (m - k))[:, None]
+                          for m in range(k, c.shape[1])) for k in (1, 2, 3))
+        r = max((np.abs(q1 * ld) / self.vmax).max(),
+                (np.abs(q2 * ld**2 + q1 * ldd) / self.amax).max(),
+                (np.abs(q3 * ld**3 + 3 * q2 * ld * ldd + q1 * lddd) / self.jmax).max())
+        return float(r)
 
     def lam(self, t: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """lambda, lambda_dot, lambda_ddot, lambda_dddot at times t (S,)."""
@@ -168,15 +198,16 @@ def pad_path(p: PPath, cells: int, joints: int | None = None
     return breaks, coefs, stops
 
 
-@partial(jax.jit, static_argnames=("mode", "rounds"))
-def _plan_jit(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode, rounds):
+@partial(jax.jit, static_argnames=("mode", "rounds", "verify"))
+def _plan_jit(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode, rounds,
+              verify=False):
     return K.plan_law(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode=mode,
-                      rounds=rounds)
+                      rounds=rounds, verify=verify)
 
 
 @partial(jax.jit, static_argnames=("mode", "rounds", "verify"))
 def _plan_batch_jit(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode, rounds,
-                    verify=True):
+                    verify=False):
     f = partial(K.plan_law, mode=mode, rounds=rounds, verify=verify)
     return jax.vmap(f, in_axes=(0, 0, 0, 0, 0, 0, None, 0))(breaks, coefs, stops, vmax, amax,
                                                             jmax, params, w0)
@@ -216,7 +247,7 @@ def _trajectory(p, vmax, amax, jmax, mode, law, info, rounds) -> Trajectory:
     keep[0] = True
     return Trajectory(p, vmax, amax, jmax, mode, law.t0[keep], law.lam0[keep], law.v0[keep],
                       law.a0[keep], law.jerk[keep], float(law.duration), _splines(law),
-                      float(info.time_original), float(info.max_ratio), rounds=rounds)
+                      float(info.time_original), rounds=rounds)
 
 
 def _check_mode(mode: str) -> None:
@@ -253,15 +284,14 @@ def plan(path: PathSpec | PPath | Mapping, vmax: Any, amax: Any, jmax: Any, *,
 
 def plan_batch(paths: Sequence[PPath], vmax: Any, amax: Any, jmax: Any, *,
                mode: str = "improved", rounds: int = 2,
-               params: K.MSRSParams | None = None, verify: bool = True
+               params: K.MSRSParams | None = None, verify: bool = False
                ) -> tuple[np.ndarray, K.TimeLaw, K.PlanInfo]:
     """Batched MSRS over B paths with the same number of joints.
 
     Paths are padded to one cell count; vmax/amax/jmax are (d,) or (B, d). Returns
     durations (B,), the batched TimeLaw and PlanInfo (numpy; ``info.time_original`` holds
-    the original-MSRS durations of the same paths). ``verify=False`` skips the sampled
-    verification (about 10x faster batched on CPU; the limits then rest on the rigorous
-    cell bounds, whose sampled derivative maxima may be low by a few 1e-4).
+    the original-MSRS durations of the same paths). The limits rest on rigorous cell
+    bounds; ``verify=True`` also samples every law (``info.max_ratio``), a check only.
     """
     _check_mode(mode)
     B = len(paths)
@@ -373,6 +403,6 @@ def replan(traj: Trajectory, points: Any, t_s: float) -> Trajectory:
                           np.concatenate([traj.a0[keep], tail.a0]),
                           np.concatenate([traj.jerk[keep], tail.jerk]),
                           float(t_k + tail.duration), splines, float("nan"),
-                          max(traj.max_ratio, tail.max_ratio), float(t_k), traj.rounds)
+                          float(t_k), traj.rounds)
     raise UserError(f"replan: t_s = {t_s!r}: too late for this change (no spline boundary "
                     f"left on the unchanged part of the path; {tried} tried)")

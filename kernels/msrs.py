@@ -5,34 +5,40 @@ geometric path q(lambda) and the time law lambda(t) is a list of *splines*, each
 constant-jerk pieces. Notation: P cells (the pieces of the path polynomial, see
 jaxdex.paths.PPath), d joints, G = P group slots, N = 7 G time pieces.
 
-Method (all branch-free, fixed iteration counts, vmappable over paths of equal P):
+Joint velocity qd = q' ld, qdd = q' ldd + q'' ld^2, qddd = q' lddd + 3 q'' ld ldd +
+q''' ld^3. On a set of cells with derivative bounds m1, m2, m3 (d,) of |q'|, |q''|,
+|q'''|, a law with ld <= U, |ldd| <= A, |lddd| <= J meets every joint limit when, per
+joint k,
 
-1. Cell limits. On cell i (lambda in [b_i, b_{i+1}]) the maxima over ``samples`` points
-   of |q'_k|, |q''_k|, |q'''_k| give, with the budget fractions of ``MSRSParams``,
-   a cruise cap V_i (velocity limit, ``|q''| V^2 <= ca amax``, ``|q'''| V^3 <= cj3 jmax``),
-   a path acceleration limit A_i (``|q'| A + |q''| V^2 <= amax``, ``3 |q''| V A <= cjc
-   jmax``) and a path jerk limit J_i (``|q'| J + 3 |q''| V A + |q'''| V^3 <= jmax``).
-   Joint velocity qd = q' ld, qdd = q' ldd + q'' ld^2, qddd = q' lddd + 3 q'' ld ldd +
-   q''' ld^3, so any lambda(t) with ld <= V_i, |ldd| <= A_i, |lddd| <= J_i on cell i
-   meets all joint limits. On a straight segment these are exactly the 1-D effective
-   limits min_k(limit_k / |dq_k|).
-2. Original MSRS. Node speeds w (P+1,) from a forward and a backward pass (lax.scan)
-   with the closed-form reach of a zero-acceleration-to-zero-acceleration S-curve; the
-   path rests at ``stops`` (ends, unblended corners). On every cell one spline: S-curve
-   up from w_i to a peak w_p <= V_i, cruise, S-curve down to w_{i+1}; every spline starts
-   and ends with zero path acceleration. w_p by bisection.
-3. Improved MSRS (Vass). A scan over the splines merges consecutive splines of a
-   monotone-velocity section into one (the boundary accelerations between them become
-   non-zero) when the merged spline is feasible and faster; its A and J are recomputed
-   at its own top speed from the derivative maxima of all its cells (trial and error;
-   a rejected trial keeps the original splines).
-   The node speeds between merged groups are then recomputed (forward/backward pass on
-   groups) and kept only if the total time drops. ``rounds`` repeats this (step 4 of the
-   thesis). The result is never slower than the original (checked; fallback).
-4. Verification. The time law is sampled densely (``verify_samples`` per piece) against
-   the true per-joint limits; cells with a ratio above 1 + VERIFY_TOL (5e-4; the sampled
-   cell maxima of the derivatives can miss the true maxima by a few 1e-4) are shrunk and the plan is
-   recomputed once (lax.while_loop, so the plan is traced once).
+    m1 U <= vmax,   m1 A + m2 U^2 <= amax,   m1 J + 3 m2 U A + m3 U^3 <= jmax.
+
+Method (branch-free, fixed iteration counts, vmappable over paths of equal P):
+
+1. Cell bounds. m1, m2, m3 per cell are *rigorous* upper bounds: the cubic part is exact
+   (the vertex of the quadratic q' is sampled, q'' is linear, q''' constant); pieces of
+   degree 4-5 (blends) add the Lipschitz margin (spacing / 2) * bound of the next
+   derivative to their sampled maxima. So no sampled verification is needed.
+2. Speed-dependent limits (``speed_limits``): the cap Vcap (the largest speed with
+   ldd = lddd = 0 feasible, full budgets, as on a cruise), and at a speed bound U the
+   path acceleration / jerk limits, separately for accelerating (ldd >= 0) and
+   decelerating (ldd <= 0) motion, using the signs of q' and q'' on the cell (a joint
+   whose curvature term q'' ld^2 has the opposite sign of q' ldd leaves more room).
+   Limits at U hold at every lower speed. On a straight segment (zero q'' and q''')
+   they are exactly the 1-D effective limits min_k(limit_k / |dq_k|).
+3. Original MSRS. Node caps = ``node`` * min(Vcap of the two cells) (0 at ``stops``);
+   node speeds w (P+1,) from a forward pass (accelerating limits) and a backward pass
+   (decelerating limits) (lax.scan) with the closed-form reach of a zero-to-zero
+   acceleration S-curve, limits at the larger node cap of each cell. Each cell gets one
+   spline w_i -> peak -> w_{i+1}, the peak as high as fits the cell with the limits taken
+   at the peak itself (``best_peak``, bisection), so a slow spline gets a large
+   acceleration budget. Every spline starts and ends with zero path acceleration.
+4. Improved MSRS (Vass). A scan over the splines merges consecutive splines of a
+   monotone-velocity section into one (the path acceleration no longer returns to zero
+   at the cells between them) when the merged spline fits and is faster, with the
+   limits of all merged cells at its top speed (trial and error; a rejected trial keeps
+   the splines). Node speeds between the merged groups are then recomputed (passes on
+   the groups) and the group peaks re-optimised; ``rounds`` repeats this. The best plan
+   is kept, so improved is never slower than original.
 
 Padding: paths of different sizes are batched by appending zero-length cells (breaks
 repeated at the end, constant coefficients, stop flags True); they add empty splines.
@@ -48,33 +54,39 @@ import jax.numpy as jnp
 from jax import Array
 
 BIG = 1e9
-VERIFY_TOL = 5e-4  # relative excess over a joint limit that triggers shrinking
+TINY = 1e-12
 
 
 class MSRSParams(NamedTuple):
-    """Tunable budget fractions (scalars)."""
+    """Tunable scalars: node (node speed cap as a fraction of the cell caps), cjc (share of
+    the jerk budget left after m3 U^3 that the 3 q'' ld ldd term may use)."""
 
-    ca: Array  # share of amax for q'' ld^2 at the cruise cap
-    cj3: Array  # share of jmax for q''' ld^3
-    cjc: Array  # share of jmax for 3 q'' ld ldd
+    node: Array
+    cjc: Array
 
 
 def default_params(dtype=jnp.float64) -> MSRSParams:
-    """Default budget fractions."""
-    return MSRSParams(jnp.asarray(0.8, dtype), jnp.asarray(0.3, dtype), jnp.asarray(0.3, dtype))
+    """Default parameters (tuned on the benchmark generator, benchmarks/msrs.py)."""
+    return MSRSParams(jnp.asarray(0.9, dtype), jnp.asarray(0.5, dtype))
 
 
 class CellLimits(NamedTuple):
-    """Per-cell limits (P,) on lambda_dot (V), lambda_ddot (A), lambda_dddot (J); h length;
-    m1, m2, m3 (P, d) maxima of the first three derivatives |q'|, |q''|, |q'''|."""
+    """Per cell (or group) (P,): V cap, length h; B (P, 5, d) rigorous bounds
+    [max q'+, max q'-, max q''+, max q''-, max |q'''|] (positive / negative parts)."""
 
     V: Array
-    A: Array
-    J: Array
     h: Array
-    m1: Array
-    m2: Array
-    m3: Array
+    B: Array
+
+
+class Limits(NamedTuple):
+    """Path acceleration / jerk limits (...,) for accelerating (up: ldd >= 0) and
+    decelerating (dn: ldd <= 0) motion."""
+
+    Au: Array
+    Ju: Array
+    Ad: Array
+    Jd: Array
 
 
 class TimeLaw(NamedTuple):
@@ -99,7 +111,8 @@ class TimeLaw(NamedTuple):
 
 
 class PlanInfo(NamedTuple):
-    """time_original, time (chosen), max_ratio (max sampled joint limit ratio), feasible."""
+    """time_original, time (chosen), max_ratio (sampled joint-limit ratio, NaN unless
+    verify), feasible (start speed kept and every spline fits), shrunk (always False)."""
 
     time_original: Array
     time: Array
@@ -114,8 +127,9 @@ class PlanInfo(NamedTuple):
 def path_derivs(coefs: Array, x: Array) -> tuple[Array, Array, Array, Array]:
     """q, q', q'', q''' of local polynomials coefs (..., 6, d) at x (..., S) -> (..., S, d)."""
     c = coefs[..., None, :, :]  # (..., 1, 6, d)
-    xs = x[..., :, None]
-    q0 = q1 = q2 = q3 = jnp.zeros(x.shape + coefs.shape[-1:], coefs.dtype)
+    xs = x[..., :, None] if x.ndim == coefs.ndim - 2 + 1 else x
+    q0 = q1 = q2 = q3 = jnp.zeros(jnp.broadcast_shapes(xs.shape, c[..., 0, :].shape),
+                                  coefs.dtype)
     for m in range(coefs.shape[-2] - 1, -1, -1):  # Horner on each derivative
         cm = c[..., m, :]
         q0 = q0 * xs + cm
@@ -145,32 +159,70 @@ def _safe_div(a: Array, b: Array) -> Array:
     return jnp.where(b > 0, a / jnp.where(b > 0, b, 1.0), BIG)
 
 
-def limits_at(m1: Array, m2: Array, m3: Array, vmax: Array, amax: Array, jmax: Array,
-              params: MSRSParams, V: Array | None = None) -> tuple[Array, Array, Array]:
-    """V, A, J (...,) from derivative maxima m1, m2, m3 (..., d); A and J at speed V if given."""
-    vk = jnp.minimum(_safe_div(vmax, m1), jnp.sqrt(_safe_div(params.ca * amax, m2)))
-    vk = jnp.minimum(vk, jnp.cbrt(_safe_div(params.cj3 * jmax, m3)))
-    Vcap = jnp.clip(jnp.min(vk, axis=-1), 1e-12, BIG)
-    V = Vcap if V is None else jnp.minimum(V, Vcap)
-    Vc = V[..., None]
-    ak = jnp.minimum(_safe_div(amax - m2 * Vc**2, m1), _safe_div(params.cjc * jmax, 3 * m2 * Vc))
-    A = jnp.clip(jnp.min(ak, axis=-1), 1e-12, BIG)
-    jk = _safe_div(jmax - 3 * m2 * Vc * A[..., None] - m3 * Vc**3, m1)
-    J = jnp.clip(jnp.min(jk, axis=-1), 1e-12, BIG)
-    return V, A, J
-
-
-def cell_limits(breaks: Array, coefs: Array, vmax: Array, amax: Array, jmax: Array,
-                params: MSRSParams, samples: int = 17) -> CellLimits:
-    """Per-cell V, A, J (P,) from sampled derivative maxima (see module docstring)."""
+def derivative_bounds(breaks: Array, coefs: Array, samples: int = 17) -> tuple[Array, Array]:
+    """h (P,) and rigorous bounds B (P, 5, d) [q'+, q'-, q''+, q''-, |q'''|] on every cell."""
     h = breaks[1:] - breaks[:-1]
     s = jnp.linspace(0.0, 1.0, samples, dtype=coefs.dtype)
-    _, d1, d2, d3 = path_derivs(coefs, h[:, None] * s)
-    m1 = jnp.max(jnp.abs(d1), axis=1)  # (P, d)
-    m2 = jnp.max(jnp.abs(d2), axis=1)
+    x = h[:, None] * s  # (P, S)
+    c = coefs
+    # vertex of the quadratic part of q' (exact for cubic pieces), per joint
+    c2, c3 = c[:, 2], c[:, 3]
+    xv = jnp.clip(_safe_div(-c2, 3.0 * jnp.abs(c3)) * jnp.sign(c3), 0.0, h[:, None])  # (P, d)
+    xv = jnp.where(c3 != 0, xv, 0.0)
+    X = jnp.concatenate([jnp.broadcast_to(x[:, :, None], x.shape + (c.shape[-1],)),
+                         xv[:, None, :]], axis=1)  # (P, S+1, d)
+    _, d1, d2, d3 = path_derivs(c, X)
+    p1, n1 = jnp.max(jnp.maximum(d1, 0.0), axis=1), jnp.max(jnp.maximum(-d1, 0.0), axis=1)
+    p2, n2 = jnp.max(jnp.maximum(d2, 0.0), axis=1), jnp.max(jnp.maximum(-d2, 0.0), axis=1)
     m3 = jnp.max(jnp.abs(d3), axis=1)
-    V, A, J = limits_at(m1, m2, m3, vmax, amax, jmax, params)
-    return CellLimits(V, A, J, h, m1, m2, m3)
+    if c.shape[-2] > 4:  # degree 4-5 parts: Lipschitz margins (q'''' is linear)
+        hi = jnp.any(c[:, 4:] != 0, axis=1)  # (P, d)
+        m4 = jnp.maximum(jnp.abs(24 * c[:, 4]), jnp.abs(24 * c[:, 4] + 120 * c[:, 5] * h[:, None]))
+        half = (0.5 * h / (samples - 1))[:, None]
+        m3 = m3 + jnp.where(hi, half * m4, 0.0)
+        e2 = jnp.where(hi, half * m3, 0.0)
+        p2, n2 = p2 + e2, n2 + e2
+        e1 = jnp.where(hi, half * jnp.maximum(p2, n2), 0.0)
+        p1, n1 = p1 + e1, n1 + e1
+    return h, jnp.stack([p1, n1, p2, n2, m3], axis=1)
+
+
+def speed_cap(B: Array, vmax: Array, amax: Array, jmax: Array) -> Array:
+    """Largest path speed (...,) at which cruising (A = J = 0) meets every limit; B (..., 5, d)."""
+    m1 = jnp.maximum(B[..., 0, :], B[..., 1, :])
+    m2 = jnp.maximum(B[..., 2, :], B[..., 3, :])
+    m3 = B[..., 4, :]
+    vk = jnp.minimum(_safe_div(vmax, m1), jnp.sqrt(_safe_div(amax, m2)))
+    vk = jnp.minimum(vk, jnp.cbrt(_safe_div(jmax, m3)))
+    return jnp.clip(jnp.min(vk, axis=-1) * (1.0 - 1e-9), TINY, BIG)
+
+
+def speed_limits(B: Array, U: Array, vmax: Array, amax: Array, jmax: Array,
+                 cjc: Array) -> Limits:
+    """Path acceleration and jerk limits (...,) for speeds <= U (...,); B (..., 5, d).
+
+    Accelerating (ldd in [0, A]): q'+ A + q''+ U^2 <= amax and q'- A + q''- U^2 <= amax;
+    decelerating swaps q'+ and q'-. Jerk: |q'| J + 3 |q''| U A + |q'''| U^3 <= jmax, split
+    as 3 |q''| U A <= cjc r and |q'| J <= (1 - cjc) r (all of r where q'' = 0) with
+    r = jmax - |q'''| U^3, so that
+    A and J both decrease with U (limits at U hold at every lower speed).
+    """
+    p1, n1, p2, n2, m3 = (B[..., i, :] for i in range(5))
+    m1, m2 = jnp.maximum(p1, n1), jnp.maximum(p2, n2)
+    Uc = U[..., None]
+    U2 = Uc**2
+    jr = jmax - m3 * Uc**3
+    ja = _safe_div(cjc * jr, 3.0 * m2 * Uc)
+    rp, rn = amax - p2 * U2, amax - n2 * U2
+    J = jnp.clip(jnp.min(_safe_div(jnp.where(m2 > 0, 1.0 - cjc, 1.0) * jr, m1), axis=-1),
+                 TINY, BIG)
+    out = []
+    for a1, a2 in ((p1, n1), (n1, p1)):
+        ak = jnp.minimum(jnp.minimum(_safe_div(rp, a1), _safe_div(rn, a2)), ja)
+        ak = jnp.where((rp < 0) | (rn < 0), 0.0, ak)
+        A = jnp.clip(jnp.min(ak, axis=-1), TINY, BIG)
+        out += [A, J]
+    return Limits(*out)
 
 
 # ------------------------------------------------------------ 1-D S-curves
@@ -208,162 +260,139 @@ def reach(w: Array, d: Array, A: Array, J: Array) -> Array:
     return w + jnp.maximum(jnp.where(d >= dstar, dl, ds), 0.0)
 
 
-def node_speeds(h: Array, A: Array, J: Array, ncap: Array, w0: Array) -> Array:
-    """Forward/backward passes: node speeds w (P+1,) with w_0 = w0 (capped), w_P = 0."""
+def node_speeds(h: Array, lim: Limits, ncap: Array, w0: Array) -> Array:
+    """Forward (up limits) / backward (down limits) passes: node speeds w (P+1,) with
+    w_0 = min(w0, ncap_0), w_P = 0; lim (P,) per cell."""
 
-    def fwd(w, xs):
+    def step(w, xs):
         hi, Ai, Ji, cap = xs
         wn = jnp.minimum(cap, reach(w, hi, Ai, Ji))
         return wn, wn
 
     w_start = jnp.minimum(w0, ncap[0])
-    _, wf = jax.lax.scan(fwd, w_start, (h, A, J, ncap[1:]))
+    _, wf = jax.lax.scan(step, w_start, (h, lim.Au, lim.Ju, ncap[1:]))
     wf = jnp.concatenate([w_start[None], wf])
-
-    def bwd(w, xs):
-        hi, Ai, Ji, cap = xs
-        wn = jnp.minimum(cap, reach(w, hi, Ai, Ji))
-        return wn, wn
-
     end = jnp.zeros((), h.dtype)
-    _, wb = jax.lax.scan(bwd, end, (h, A, J, wf[:-1]), reverse=True)
+    _, wb = jax.lax.scan(step, end, (h, lim.Ad, lim.Jd, wf[:-1]), reverse=True)
     return jnp.concatenate([wb, end[None]])
 
 
-def _dist_and_slope(v: Array, w: Array, A: Array, J: Array) -> tuple[Array, Array]:
-    """Distance D(v, w) of the S-curve v -> w >= v and its derivative in w."""
-    x = jnp.maximum(w - v, 0.0)
-    longc = x * J >= A * A
-    sq = jnp.sqrt(x / J)
-    D = jnp.where(longc, 0.5 * (v + w) * (x / A + A / J), (v + w) * sq)
-    dD = jnp.where(longc, 0.5 * (x / A + A / J) + 0.5 * (v + w) / A,
-                   sq + (v + w) / (2.0 * jnp.maximum(J * sq, 1e-300)))
-    return D, dD
+def _half(dv: Array, A: Array, J: Array) -> tuple[Array, Array]:
+    dv = jnp.maximum(dv, 0.0)
+    longc = dv * J >= A * A
+    return jnp.where(longc, A / J, jnp.sqrt(dv / J)), jnp.where(longc, dv / A - A / J, 0.0)
 
 
-def spline_peak(wa: Array, wb: Array, V: Array, A: Array, J: Array, d: Array,
-                iters: int = 14) -> Array:
-    """Peak speed of the spline wa -> peak -> wb over distance d (highest with cruise >= 0).
-
-    Safeguarded Newton on the bracket [max(wa, wb), V], ``iters`` steps.
-    """
-    lo = jnp.maximum(wa, wb)
-    hi = jnp.maximum(V, lo)
-
-    def f(w):
-        Da, sa = _dist_and_slope(wa, w, A, J)
-        Db, sb = _dist_and_slope(wb, w, A, J)
-        return Da + Db - d, sa + sb
-
-    fh, _ = f(hi)
-
-    def newton(_, state):
-        w, lo, hi = state
-        fw, dfw = f(w)
-        lo = jnp.where(fw <= 0, w, lo)
-        hi = jnp.where(fw > 0, w, hi)
-        wn = w - fw / jnp.maximum(dfw, 1e-300)
-        return jnp.where((wn > lo) & (wn < hi), wn, 0.5 * (lo + hi)), lo, hi
-
-    w, lo, hi = jax.lax.fori_loop(0, iters, newton, (0.5 * (lo + hi), lo, hi))
-    fw, _ = f(w)
-    w = jnp.where(fw <= 0, w, lo)
-    return jnp.where(fh <= 0, jnp.maximum(V, jnp.maximum(wa, wb)), w)
-
-
-def spline_pieces(wa: Array, wb: Array, wp: Array, A: Array, J: Array,
+def spline_pieces(wa: Array, wb: Array, wp: Array, lim: Limits,
                   d: Array) -> tuple[Array, Array]:
-    """Durations and jerks (G, 7) of splines wa -> wp (cruise) -> wb."""
-
-    def half(dv):
-        dv = jnp.maximum(dv, 0.0)
-        longc = dv * J >= A * A
-        tj = jnp.where(longc, A / J, jnp.sqrt(dv / J))
-        ta = jnp.where(longc, dv / A - A / J, 0.0)
-        return tj, ta
-
-    tju, tau = half(wp - wa)
-    tjd, tad = half(wp - wb)
-    cruise = jnp.maximum(d - scurve_dist(wa, wp, A, J) - scurve_dist(wp, wb, A, J), 0.0)
+    """Durations and jerks (G, 7) of splines wa -> wp (cruise) -> wb (up / down limits)."""
+    tju, tau = _half(wp - wa, lim.Au, lim.Ju)
+    tjd, tad = _half(wp - wb, lim.Ad, lim.Jd)
+    cruise = jnp.maximum(d - scurve_dist(wa, wp, lim.Au, lim.Ju)
+                         - scurve_dist(wp, wb, lim.Ad, lim.Jd), 0.0)
     tc = jnp.where(wp > 0, cruise / jnp.where(wp > 0, wp, 1.0), 0.0)
     dur = jnp.stack([tju, tau, tju, tc, tjd, tad, tjd], axis=-1)
-    z = jnp.zeros_like(J)
-    jerk = jnp.stack([J, z, -J, z, -J, z, J], axis=-1)
+    z = jnp.zeros_like(lim.Ju)
+    jerk = jnp.stack([lim.Ju, z, -lim.Ju, z, -lim.Jd, z, lim.Jd], axis=-1)
     return dur, jerk
 
 
-def spline_times(w: Array, lim: CellLimits) -> tuple[Array, Array]:
-    """Per-group spline peak and time for node speeds w (G+1,)."""
-    wp = spline_peak(w[:-1], w[1:], lim.V, lim.A, lim.J, lim.h)
-    dur, _ = spline_pieces(w[:-1], w[1:], wp, lim.A, lim.J, lim.h)
-    return wp, jnp.sum(dur, axis=-1)
+class Peaks(NamedTuple):
+    """Per spline (G,): peak speed, limits at it, time, fits (the spline fits its cell)."""
+
+    peak: Array
+    lim: Limits
+    time: Array
+    fits: Array
+
+
+def best_peak(wa: Array, wb: Array, cl: CellLimits, lims: tuple, cjc: Array,
+              bisect: int = 16) -> Peaks:
+    """Spline wa -> peak -> wb over each cell (G,), limits taken at the peak.
+
+    The peak lies in [max(wa, wb), Vcap]: the largest peak that fits the length h
+    (bisection, ``bisect`` steps; a golden-section search below it gained < 1e-4 on the
+    benchmark paths and was dropped), or the lowest peak when that is faster.
+    """
+    lo = jnp.maximum(wa, wb)
+    hi = jnp.maximum(cl.V, lo)
+
+    def at(w):
+        L = speed_limits(cl.B, w, *lims, cjc)
+        D = scurve_dist(wa, w, L.Au, L.Ju) + scurve_dist(wb, w, L.Ad, L.Jd)
+        T = scurve_time(w - wa, L.Au, L.Ju) + scurve_time(w - wb, L.Ad, L.Jd) + jnp.where(
+            w > 0, jnp.maximum(cl.h - D, 0.0) / jnp.where(w > 0, w, 1.0), BIG)
+        return L, D, T
+
+    def bis(_, s):
+        a, b = s
+        m = 0.5 * (a + b)
+        ok = at(m)[1] <= cl.h
+        return jnp.where(ok, m, a), jnp.where(ok, b, m)
+
+    top_ok = at(hi)[1] <= cl.h
+    a, _ = jax.lax.fori_loop(0, bisect, bis, (lo, hi))
+    wmax = jnp.where(top_ok, hi, a)
+    cand = jnp.stack([wmax, lo])  # (2, G)
+    L, D, T = at(cand)
+    k = jnp.argmin(jnp.where(D <= cl.h * (1 + 1e-9) + 1e-12, T, BIG + T), axis=0)
+    pick = lambda x: jnp.take_along_axis(x, k[None], axis=0)[0]  # noqa: E731
+    fits = (at(lo)[1] <= cl.h * (1 + 1e-9) + 1e-12) | (cl.h <= 0)
+    return Peaks(pick(cand), Limits(*(pick(x) for x in L)), jnp.where(cl.h > 0, pick(T), 0.0),
+                 fits)
 
 
 # ------------------------------------------------------------ improved MSRS
 
 
-def _merge_scan(w: Array, lim: CellLimits, t: Array, stops: Array, lims: tuple,
-                params: MSRSParams):
+def _merge_scan(w: Array, cl: CellLimits, t: Array, stops: Array, lims: tuple, cjc: Array):
     """Greedy merging of monotone splines (trial and error).
 
     A trial merges the next spline into the current group: one spline from the group
     start speed to the next node speed, accelerating (or decelerating) at once and
-    cruising at the top speed, with A and J recomputed at that top speed from the
-    derivative maxima of all merged cells. Accepted when feasible and faster, else the
-    original spline starts a new group. Returns per cell: new-group flag (P,) bool and
-    the group V, A, J after the cell (P,).
+    cruising at the top speed, with the limits of all merged cells at that top speed.
+    Accepted when it fits, stays monotone and is faster, else the next spline starts a
+    new group. Returns the new-group flags (P,) bool.
     """
-    vmax, amax, jmax = lims
     eps = 1e-12
     dirs = jnp.sign(w[1:] - w[:-1])
 
     def body(carry, xs):
-        gV, gA, gJ, g1, g2, g3, gd, gt, gws, gdir = carry
-        V, A, J, m1, m2, m3, h, ti, wa, wb, di, stop = xs
-        n1, n2, n3, md = jnp.maximum(g1, m1), jnp.maximum(g2, m2), jnp.maximum(g3, m3), gd + h
+        gB, gd, gt, gws, gdir = carry
+        B, h, ti, wa, wb, di, stop = xs
+        nB, md = jnp.maximum(gB, B), gd + h
         top = jnp.maximum(gws, wb)
-        mV, mA, mJ = limits_at(n1, n2, n3, vmax, amax, jmax, params, top)
+        L = speed_limits(nB, top, *lims, cjc)
+        up = wb >= gws
+        mA, mJ = jnp.where(up, L.Au, L.Ad), jnp.where(up, L.Ju, L.Jd)
+        mV = speed_cap(nB, *lims)
         dist = scurve_dist(gws, wb, mA, mJ)
         tm = scurve_time(jnp.abs(wb - gws), mA, mJ) + jnp.where(
             top > 0, (md - dist) / jnp.where(top > 0, top, 1.0), 0.0)
         mono = (di == 0) | (gdir == 0) | (di == gdir)
-        ok = (~stop) & mono & (dist <= md) & (top <= mV * (1 + eps)) & (
-            tm < (gt + ti) * (1 - eps))
+        ok = (~stop) & mono & (dist <= md) & (top <= mV) & (tm < (gt + ti) * (1 - eps))
         sel = lambda a, b: jnp.where(ok, a, b)  # noqa: E731
-        new = (sel(mV, V), sel(mA, A), sel(mJ, J), sel(n1, m1), sel(n2, m2), sel(n3, m3),
-               sel(md, h), sel(tm, ti), sel(gws, wa), sel(jnp.where(gdir == 0, di, gdir), di))
-        return new, (~ok, new[0], new[1], new[2])
+        new = (sel(nB, B), sel(md, h), sel(tm, ti), sel(gws, wa),
+               sel(jnp.where(gdir == 0, di, gdir), di))
+        return new, ~ok
 
-    first = (lim.V[0], lim.A[0], lim.J[0], lim.m1[0], lim.m2[0], lim.m3[0], lim.h[0], t[0],
-             w[0], dirs[0])
-    xs = (lim.V[1:], lim.A[1:], lim.J[1:], lim.m1[1:], lim.m2[1:], lim.m3[1:], lim.h[1:],
-          t[1:], w[1:-1], w[2:], dirs[1:], stops[1:-1])
-    _, (flags, gV, gA, gJ) = jax.lax.scan(body, first, xs)
-    cat = lambda a, b: jnp.concatenate([a[None], b])  # noqa: E731
-    return (cat(jnp.ones((), bool), flags), cat(lim.V[0], gV), cat(lim.A[0], gA),
-            cat(lim.J[0], gJ))
+    first = (cl.B[0], cl.h[0], t[0], w[0], dirs[0])
+    xs = (cl.B[1:], cl.h[1:], t[1:], w[1:-1], w[2:], dirs[1:], stops[1:-1])
+    _, flags = jax.lax.scan(body, first, xs)
+    return jnp.concatenate([jnp.ones((1,), bool), flags])
 
 
-def _group(flags: Array, gVAJ: tuple, w: Array, lim: CellLimits, lam: Array, ncap: Array,
-           stops: Array):
-    """Reduce cells into group slots (G,) given new-group flags and running group limits."""
+def _group(flags: Array, w: Array, cl: CellLimits, lam: Array, ncap: Array, stops: Array,
+           lims: tuple):
+    """Reduce cells into group slots (G,) given new-group flags."""
     G = flags.shape[0]
     gid = jnp.cumsum(flags) - 1
     ng = gid[-1] + 1
     slot = jnp.arange(G)
     valid = slot < ng
-    last = jnp.clip(jax.ops.segment_max(slot, gid, num_segments=G), 0, G - 1)
-
-    def at_last(x):
-        return jnp.where(valid, x[last], BIG)
-
-    def smax(x):
-        r = jax.ops.segment_max(x, gid, num_segments=G)
-        return jnp.where(valid[:, None], r, 0.0)
-
-    h = jnp.where(valid, jax.ops.segment_sum(lim.h, gid, num_segments=G), 0.0)
-    glim = CellLimits(at_last(gVAJ[0]), at_last(gVAJ[1]), at_last(gVAJ[2]), h, smax(lim.m1),
-                      smax(lim.m2), smax(lim.m3))
+    h = jnp.where(valid, jax.ops.segment_sum(cl.h, gid, num_segments=G), 0.0)
+    B = jnp.where(valid[:, None, None], jax.ops.segment_max(cl.B, gid, num_segments=G), 0.0)
+    V = jnp.where(valid, speed_cap(B, *lims), BIG)
     first = jnp.where(valid, jax.ops.segment_min(slot, gid, num_segments=G), G)
     idx = jnp.minimum(first, G)
     ext = lambda a, fill: jnp.concatenate([a, jnp.full((1,), fill, a.dtype)])  # noqa: E731
@@ -371,63 +400,67 @@ def _group(flags: Array, gVAJ: tuple, w: Array, lim: CellLimits, lam: Array, nca
     glam = jnp.concatenate([ext(lam[:-1], lam[-1])[idx], lam[-1:]])
     gcap = jnp.concatenate([ext(ncap[:-1], 0.0)[idx], jnp.zeros((1,), w.dtype)])
     gstop = jnp.concatenate([ext(stops[:-1], True)[idx], jnp.ones((1,), bool)])
-    gcap = jnp.minimum(gcap, jnp.minimum(ext(glim.V, BIG), jnp.concatenate([
-        jnp.full((1,), BIG, w.dtype), glim.V])))
-    return gw, glim, glam, gcap, gstop
+    inner = jnp.minimum(ext(V, BIG), jnp.concatenate([jnp.full((1,), BIG, w.dtype), V]))
+    gcap = jnp.concatenate([gcap[:1], jnp.minimum(gcap[1:], inner[1:])])
+    return gw, CellLimits(V, h, B), glam, gcap, gstop
 
 
 # ------------------------------------------------------------ assembling
 
 
 class _Plan(NamedTuple):
-    w: Array  # (G+1,)
-    lim: CellLimits  # (G,)
+    w: Array  # (G+1,) node speeds
+    cl: CellLimits  # (G,)
     lam: Array  # (G+1,)
-    peak: Array  # (G,)
+    pk: Peaks  # (G,)
     time: Array  # ()
+    fits: Array  # () bool
 
 
 def _select(c: Array, a, b):
     return jax.tree.map(lambda x, y: jnp.where(c, x, y), a, b)
 
 
-def _node_caps(lim: CellLimits, stops: Array, w0: Array) -> Array:
-    V = lim.V
-    cap = jnp.minimum(jnp.concatenate([V[:1], V]), jnp.concatenate([V, V[-1:]]))
-    cap = jnp.where(stops, 0.0, cap)
-    return cap.at[0].set(jnp.minimum(w0, V[0]))
+def _passes(cl: CellLimits, ncap: Array, w0: Array, lims: tuple, cjc: Array) -> Array:
+    U = jnp.maximum(ncap[:-1], ncap[1:])
+    return node_speeds(cl.h, speed_limits(cl.B, U, *lims, cjc), ncap, w0)
 
 
-def _plans(breaks, lim: CellLimits, stops, w0, mode: str, rounds: int, lims: tuple,
+def _plan_of(w: Array, cl: CellLimits, lam: Array, lims: tuple, cjc: Array) -> _Plan:
+    pk = best_peak(w[:-1], w[1:], cl, lims, cjc)
+    return _Plan(w, cl, lam, pk, jnp.sum(pk.time), jnp.all(pk.fits))
+
+
+def _plans(breaks, cl: CellLimits, stops, w0, mode: str, rounds: int, lims: tuple,
            params: MSRSParams):
-    ncap = _node_caps(lim, stops, w0)
-    w = node_speeds(lim.h, lim.A, lim.J, ncap, w0)
-    wp, t = spline_times(w, lim)
-    orig = _Plan(w, lim, breaks, wp, jnp.sum(t))
+    V = cl.V
+    ncap = params.node * jnp.minimum(jnp.concatenate([V[:1], V]), jnp.concatenate([V, V[-1:]]))
+    ncap = jnp.where(stops, 0.0, ncap)
+    ncap = ncap.at[0].set(jnp.where(w0 > 0, w0, 0.0))
+    w = _passes(cl, ncap, w0, lims, params.cjc)
+    orig = _plan_of(w, cl, breaks, lims, params.cjc)
     if mode != "improved" or rounds == 0:
         return orig, orig
 
     def one_round(_, state):
-        cur, ccap, cstop, ct, best = state
-        flags, *gVAJ = _merge_scan(cur.w, cur.lim, ct, cstop, lims, params)
-        gw, glim, glam, gcap, gstop = _group(flags, gVAJ, cur.w, cur.lim, cur.lam, ccap, cstop)
-        gwp, gt = spline_times(gw, glim)
-        keep = _Plan(gw, glim, glam, gwp, jnp.sum(gt))
-        rw = node_speeds(glim.h, glim.A, glim.J, gcap, w0)
-        rwp, rt = spline_times(rw, glim)
-        rep = _Plan(rw, glim, glam, rwp, jnp.sum(rt))
-        use_rep = rep.time < keep.time
+        cur, ccap, cstop, best = state
+        flags = _merge_scan(cur.w, cur.cl, cur.pk.time, cstop, lims, params.cjc)
+        gw, gcl, glam, gcap, gstop = _group(flags, cur.w, cur.cl, cur.lam, ccap, cstop, lims)
+        keep = _plan_of(gw, gcl, glam, lims, params.cjc)
+        rep = _plan_of(_passes(gcl, gcap, w0, lims, params.cjc), gcl, glam, lims, params.cjc)
+        use_rep = rep.fits & (rep.time < keep.time)
         new = _select(use_rep, rep, keep)
-        best = _select(new.time < best.time, new, best)
-        return new, gcap, gstop, jnp.where(use_rep, rt, gt), best
+        best = _select(new.fits & (new.time < best.time), new, best)
+        return new, gcap, gstop, best
 
-    state = jax.lax.fori_loop(0, rounds, one_round, (orig, ncap, stops, t, orig))
+    state = jax.lax.fori_loop(0, rounds, one_round, (orig, ncap, stops, orig))
     return orig, state[-1]
 
 
 def _law(plan: _Plan) -> TimeLaw:
-    w, lim = plan.w, plan.lim
-    dur, jerk = spline_pieces(w[:-1], w[1:], plan.peak, lim.A, lim.J, lim.h)
+    w, cl, pk = plan.w, plan.cl, plan.pk
+    dur, jerk = spline_pieces(w[:-1], w[1:], pk.peak, pk.lim, cl.h)
+    dur = jnp.where(cl.h[:, None] > 0, dur, 0.0)
     lam0, v0, a0 = [], [], []
     lam, v, a = plan.lam[:-1], w[:-1], jnp.zeros_like(w[:-1])
     for k in range(7):
@@ -445,7 +478,7 @@ def _law(plan: _Plan) -> TimeLaw:
     node_t = jnp.concatenate([jnp.zeros((1,), d.dtype), jnp.cumsum(gt)])
     jerk = jnp.where(dur > 0, jerk, 0.0)
     return TimeLaw(t0, flat(lam0), flat(v0), flat(a0), jerk.reshape(-1), jnp.sum(d),
-                   node_t, plan.lam, w, plan.peak, lim.h > 0)
+                   node_t, plan.lam, w, pk.peak, cl.h > 0)
 
 
 def law_state(law: TimeLaw, t: Array) -> tuple[Array, Array, Array, Array]:
@@ -470,16 +503,12 @@ def sample(law: TimeLaw, breaks: Array, coefs: Array, t: Array):
     return q, qd, qdd, qddd, lam
 
 
-def _verify(law: TimeLaw, breaks, coefs, vmax, amax, jmax, n: int):
-    """Max joint-limit ratio per cell (P,) from n samples inside every time piece.
-
-    Samples at fractions k / n (k < n) of each piece: a piece end is sampled as the start
-    of the next piece, with that piece's jerk and the cell it lies in (at a stopping
-    corner the next cell's direction must not be combined with the last jerk).
-    """
+def verify_ratio(law: TimeLaw, breaks: Array, coefs: Array, vmax: Array, amax: Array,
+                 jmax: Array, n: int = 4) -> Array:
+    """Max joint-limit ratio () from n samples inside every time piece (a check only)."""
     s = jnp.arange(n, dtype=law.t0.dtype) / n
     dur = jnp.concatenate([law.t0[1:], law.duration[None]]) - law.t0
-    x = (dur[:, None] * s).reshape(-1)  # samples by piece, no search needed
+    x = (dur[:, None] * s).reshape(-1)
     rep = lambda a: jnp.repeat(a, n)  # noqa: E731
     j, a, v = rep(law.jerk), rep(law.a0), rep(law.v0)
     lam = jnp.clip(rep(law.lam0) + v * x + a * x**2 / 2 + j * x**3 / 6, breaks[0], breaks[-1])
@@ -488,59 +517,29 @@ def _verify(law: TimeLaw, breaks, coefs, vmax, amax, jmax, n: int):
     r = jnp.maximum(jnp.max(jnp.abs(q1 * ld) / vmax, -1),
                     jnp.max(jnp.abs(q2 * ld**2 + q1 * ldd) / amax, -1))
     r = jnp.maximum(r, jnp.max(jnp.abs(q3 * ld**3 + 3 * q2 * ld * ldd + q1 * lddd) / jmax, -1))
-    P = coefs.shape[0]
-    cell = cell_index(breaks, lam)
-    return jnp.max(jnp.where(cell[:, None] == jnp.arange(P)[None, :], r[:, None], 0.0), axis=0)
+    return jnp.max(r)
 
 
 def plan_law(breaks: Array, coefs: Array, stops: Array, vmax: Array, amax: Array,
              jmax: Array, params: MSRSParams, w0: Array | float = 0.0, *,
              mode: str = "improved", rounds: int = 2, samples: int = 17,
-             verify_samples: int = 4, verify: bool = True) -> tuple[TimeLaw, PlanInfo]:
+             verify: bool = False) -> tuple[TimeLaw, PlanInfo]:
     """MSRS time law of one path.
 
     breaks (P+1,), coefs (P, 6, d), stops (P+1,) bool, vmax/amax/jmax (d,), w0 () start
-    speed (0 = rest; > 0 only for re-planning from a node). mode "original" | "improved"
-    (static), rounds: improvement rounds (static), verify (static): sample and shrink
-    (step 4); without it ``info.max_ratio`` is NaN and the limits rest on the cell bounds.
-    Returns (TimeLaw, PlanInfo).
+    speed (0 = rest; > 0 only for re-planning from a spline boundary). mode "original" |
+    "improved" (static), rounds: improvement rounds (static), verify (static): also
+    sample the law against the limits (``info.max_ratio``; NaN without). The limits rest
+    on rigorous cell bounds, so verify is a check, not a repair. Returns (TimeLaw, PlanInfo).
     """
     dtype = coefs.dtype
     w0 = jnp.asarray(w0, dtype)
-    lim0 = cell_limits(breaks, coefs, vmax, amax, jmax, params, samples)
-
-    def run(lim):
-        orig, best = _plans(breaks, lim, stops, w0, mode, rounds, (vmax, amax, jmax), params)
-        law = _law(best)
-        ratio = _verify(law, breaks, coefs, vmax, amax, jmax, verify_samples)
-        return orig.time, best.w[0], law, ratio
-
-    if not verify:
-        orig, best = _plans(breaks, lim0, stops, w0, mode, rounds, (vmax, amax, jmax), params)
-        law = _law(best)
-        info = PlanInfo(orig.time, law.duration, jnp.asarray(jnp.nan, dtype),
-                        best.w[0] >= w0 * (1 - 1e-9), jnp.zeros((), bool))
-        return law, info
-
-    # verify, shrink the offending cells and plan again (at most twice; traced once)
-    shapes = jax.eval_shape(run, lim0)
-    out0 = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-
-    def cond(state):
-        i, _, _, again = state
-        return again & (i < 2)
-
-    def body(state):
-        i, lim, _, _ = state
-        out = run(lim)
-        ratio = out[3]
-        bad = jnp.max(ratio) > 1.0 + VERIFY_TOL
-        f = jnp.where(ratio > 1.0 + VERIFY_TOL, 0.999 / ratio, 1.0)
-        lim2 = lim._replace(V=lim.V * f, A=lim.A * f, J=lim.J * f)
-        return i + 1, lim2, out, bad
-
-    n, _, out, _ = jax.lax.while_loop(cond, body, (0, lim0, out0, jnp.ones((), bool)))
-    t_orig, w_first, law, ratio = out
-    feasible = w_first >= w0 * (1 - 1e-9)
-    info = PlanInfo(t_orig, law.duration, jnp.max(ratio), feasible, n > 1)
-    return law, info
+    lims = (vmax, amax, jmax)
+    h, B = derivative_bounds(breaks, coefs, samples)
+    cl = CellLimits(jnp.where(h > 0, speed_cap(B, *lims), BIG), h, B)
+    orig, best = _plans(breaks, cl, stops, w0, mode, rounds, lims, params)
+    law = _law(best)
+    ratio = (verify_ratio(law, breaks, coefs, *lims) if verify
+             else jnp.asarray(jnp.nan, dtype))
+    feasible = (best.w[0] >= w0 * (1 - 1e-9)) & best.fits
+    return law, PlanInfo(orig.time, law.duration, ratio, feasible, jnp.zeros((), bool))

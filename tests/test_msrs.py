@@ -176,7 +176,8 @@ def test_batch_equals_single_and_improved_not_slower():
     paths = [cubic_spline(random_spline(s, n=5 + s % 3)) for s in range(6)]
     t_i, law, info = msrs.plan_batch(paths, V6, A6, J6, mode="improved")
     assert np.all(t_i <= info.time_original * (1 + 1e-12))
-    assert np.mean(t_i / info.time_original) < 0.995
+    assert np.mean(t_i / info.time_original) < 0.999
+    assert info.feasible.all()
     single = msrs.plan(paths[2], V6, A6, J6, mode="improved")
     assert t_i[2] == pytest.approx(single.duration, rel=1e-12)
     orig = msrs.plan(paths[2], V6, A6, J6, mode="original")
