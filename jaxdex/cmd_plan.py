@@ -80,9 +80,9 @@ def register(subparsers: Any) -> None:
                    help="simulator of --check (auto: mjx on an accelerator, else C mujoco)")
     p.add_argument("--check-randomise", type=nonneg_int, default=8, metavar="N",
                    help="randomised worlds of --check besides the nominal one (default 8)")
-    p.add_argument("--mu-margin", type=positive_float, default=1.0, metavar="F",
-                   help="plan with friction coefficients scaled by F in (0, 1] (forces off "
-                        "the cone edge: a physics check needs about 0.8 or less; default 1)")
+    p.add_argument("--mu-margin", type=positive_float, default=None, metavar="F",
+                   help="plan rolling/resting contacts with friction scaled by F in (0, 1] "
+                        "(forces off the cone edge; default: the planner's)")
     p.add_argument("--polish", action="store_true",
                    help="refine the best plan with optax (speeds, initial contacts); "
                         "before/after in summary.json")
@@ -180,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
     if args.planner == "global" or (args.planner == "auto" and global_plan.needs_global(scene)):
         return global_plan.run_command(args, scene, scene_path, out, t_start)
     chains = 1 if args.mode == "single" else args.chains
-    if not 0 < args.mu_margin <= 1:
+    if args.mu_margin is not None and not 0 < args.mu_margin <= 1:
         raise user_error("", "--mu-margin", args.mu_margin, "a number in (0, 1]")
     if args.mode == "tempering" and chains % TEMPERING_REPLICAS:
         raise user_error("", "--chains", chains,
@@ -246,7 +246,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         try:
             extra = {} if args.top is None else {"top": args.top}
-            if args.mu_margin != 1.0:
+            if args.mu_margin is not None:
                 extra["problem_options"] = {"mu_margin": args.mu_margin}
             plan = local_plan.plan(scene, chains=chains, seed=args.seed, steps=steps,
                                    schedule=schedule, mode=args.mode, chunk=args.chunk,
@@ -394,7 +394,7 @@ def check_step(out: Path, args: argparse.Namespace, timing_error: str | None) ->
 
 
 def polish_step(plan: Any, d: dict, out: Path, steps: int | None,
-                mu_margin: float = 1.0) -> tuple[Any, dict, dict]:
+                mu_margin: float | None = None) -> tuple[Any, dict, dict]:
     """``--polish``: optax refinement of the best plan (jaxdex.polish). Returns (plan, plan
     dict, report); the polished plan replaces the annealed one only when it is accepted
     (still feasible and not worse), and then the annealed one goes to plan_unpolished.json.
@@ -408,7 +408,8 @@ def polish_step(plan: Any, d: dict, out: Path, steps: int | None,
         from jaxdex.problem import build_problem
 
         dtype = jnp.dtype((plan.config or {}).get("dtype", "float32"))
-        kw["problem"] = build_problem(plan.scene, dtype=dtype, mu_margin=mu_margin)
+        opts = {} if mu_margin is None else {"mu_margin": mu_margin}
+        kw["problem"] = build_problem(plan.scene, dtype=dtype, **opts)
         res = polish.polish_plan(plan, **kw)
     except Exception as exc:  # the annealed plan must not be lost
         msg = f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
