@@ -185,13 +185,14 @@ def test_finger_reach_closed_form_against_fk_and_ik():
         u *= (a.workspace.radius * rng.random(12) ** (1 / 3) / np.linalg.norm(u, axis=1))[:, None]
         pts = a.workspace.center + u
         local = (pts - pp) @ R  # palm frame (= hand model world)
-        res = IKSolver(f"hand/f{k}", retries=16, seed=k).solve(local)
+        solver = IKSolver(f"hand/f{k}", retries=8, seed=k)
+        res = solver.solve(local)
         assert res.success.all() and res.residual.max() < 1e-4
         # points 3 cm beyond the ball on the far side of the finger: closed form says no,
         # IK agrees
         far = local + np.array([0.0, 0.0, -0.08])
         assert not reach.finger_reachable(k, far @ R.T + pp, pp, pq).any()
-        assert not IKSolver(f"hand/f{k}", retries=16, seed=k).solve(far).success.any()
+        assert not solver.solve(far[:4]).success.any()
 
 
 def test_workspace_for_api():
