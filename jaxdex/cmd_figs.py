@@ -8,8 +8,9 @@ from the current directory upwards, else the checkout of an editable install.
 
 Each script defines ``main()``; it runs in its own Python process (one failing figure
 does not stop the others), with the repository root as working directory. If ``main``
-takes an ``out_dir`` argument it gets the output folder; otherwise the script writes
-next to ``__file__``, which (with ``--out``) points into the output folder.
+takes an ``out_dir`` argument it gets the output folder (and its real ``__file__``);
+otherwise the script writes next to ``__file__``, which (with ``--out``) then points
+into the output folder.
 ``--table DIR`` is passed to the statistical scripts as ``$JAXDEX_FIGS_TABLE`` (a sweep
 directory with ``results.csv``/``results.parquet``; default: the committed table).
 Prints one line per figure (``ok`` or ``failed``); exit status 1 if any failed.
@@ -98,6 +99,17 @@ def _images(folder: Path) -> dict[Path, float]:
             if p.suffix in IMAGE_SUFFIXES and p.is_file()}
 
 
+def takes_out_dir(source: str) -> bool:
+    """Whether the module-level ``def main`` of ``source`` has an ``out_dir`` parameter."""
+    import ast
+
+    for node in ast.parse(source).body:
+        if isinstance(node, ast.FunctionDef) and node.name == "main":
+            a = node.args
+            return any(x.arg == "out_dir" for x in (*a.posonlyargs, *a.args, *a.kwonlyargs))
+    return False
+
+
 def run_one(script: Path, out_dir: Path) -> int:
     """In-process: load ``script`` and call its ``main`` (used by the child process)."""
     import types
@@ -108,9 +120,11 @@ def run_one(script: Path, out_dir: Path) -> int:
     mod = types.ModuleType(script.stem)
     src = script.read_text()
     code = compile(src, str(script), "exec")
-    redirected = out_dir.resolve() != fig_dir.resolve()
+    # only a main() without out_dir gets __file__ in the output folder (it writes next to
+    # __file__); scripts taking out_dir keep their real __file__ (repo-relative inputs)
+    takes_out = takes_out_dir(src)
+    redirected = out_dir.resolve() != fig_dir.resolve() and not takes_out
     mod.__file__ = str(out_dir / script.name) if redirected else str(script)
-    # module-level code may already use __file__; main is inspected after loading
     sys.modules[script.stem] = mod
     exec(code, mod.__dict__)
     main = getattr(mod, "main", None)

@@ -22,6 +22,7 @@ def main():
 OUT_DIR_ARG = f'''
 from pathlib import Path
 def main(out_dir=None):
+    assert Path(__file__).parent.name == "paper_figs"  # real __file__: repo-relative inputs
     Path(out_dir, "stats_demo").mkdir(parents=True, exist_ok=True)
     for name in ("a", "b"):
         Path(out_dir, "stats_demo", name + ".png").write_bytes({PNG!r})
