@@ -94,10 +94,13 @@ def draw(plan, path: Path = OUT) -> Path:
     return path
 
 
-def main() -> int:
+def main(out_dir: Path | None = None) -> int:
+    """Draw the figure into ``out_dir`` (default: next to this script)."""
+    path = OUT if out_dir is None else Path(out_dir) / OUT.name
+    path.parent.mkdir(parents=True, exist_ok=True)
     plan = make_plan()
     print(f"feasible={plan.feasible} modes={plan.modes.tolist()}", file=sys.stderr)
-    print(draw(plan))
+    print(draw(plan, path))
     return 0
 
 

@@ -93,7 +93,10 @@ def draw(gplan, path: Path = OUT) -> Path:
     return path
 
 
-def main() -> int:
+def main(out_dir: Path | None = None) -> int:
+    """Draw the figure into ``out_dir`` (default: next to this script)."""
+    path = OUT if out_dir is None else Path(out_dir) / OUT.name
+    path.parent.mkdir(parents=True, exist_ok=True)
     from jaxdex import global_plan
     from jaxdex.scene import load_scene
 
@@ -102,7 +105,7 @@ def main() -> int:
     if not gplan.feasible:
         print(f"no plan: {gplan.reason}", file=sys.stderr)
         return 1
-    print(draw(gplan))
+    print(draw(gplan, path))
     return 0
 
 
