@@ -3,12 +3,13 @@
     .venv/bin/python benchmarks/force.py            # full: 10,000 problems, batches to 65536
     .venv/bin/python benchmarks/force.py --quick    # smoke run
 
-Writes benchmarks/results/force.csv (tidy: one row per measurement) and force.md.
-Problems: ``jaxdex.force.random_problems`` with k in {2, 3, 4, 6} (sphere, box, cylinder,
-ellipsoid; mu in [0.2, 1]; gravity plus random external wrenches; f_min on half), padded
-to 6 contacts with released (inactive) slots so that one compiled kernel serves all k.
-Clarabel (SOCP through ``jaxdex.force.solve_exact``, Python set-up included) solves the
-same problems one at a time.
+Writes benchmarks/results/force.csv (tidy: one row per measurement) and force.md
+(``--quick``: force_quick.*). Problems: ``jaxdex.force.random_problems``, 3D (sphere, box,
+cylinder, ellipsoid) and 2D (disk, rectangle; ``planar=True``), k in {2, 3, 4, 6}, mu in
+[0.2, 1], gravity plus random external wrenches, f_min on half of them; one unpadded
+kernel per (dim, k). Clarabel (SOCP through ``jaxdex.force.solve_exact``, Python set-up
+included) solves the same problems one at a time. Feasible (relaxed) = residual <= 1e-3 *
+scale (RelaxedResult.rel_residual <= tol). Compile time is reported apart.
 """
 
 from __future__ import annotations
@@ -25,250 +26,294 @@ from pathlib import Path
 import numpy as np
 
 KS = (2, 3, 4, 6)
-KMAX = 6
+SHAPES = {3: ("sphere", "box", "cylinder", "ellipsoid"), 2: ("disk", "rectangle")}
+COLD, WARM = 20, 5
+FIELDS = ["solver", "dtype", "dim", "k", "metric", "value", "batch", "iters"]
 
 
-def padded_problems(seed: int, count: int) -> dict[str, np.ndarray]:
-    """``count`` problems split over KS, padded to KMAX contacts (active mask)."""
-    from jaxdex.force import random_problems
-
-    parts = []
-    per = [count // len(KS) + (1 if i < count % len(KS) else 0) for i in range(len(KS))]
-    for i, (k, n) in enumerate(zip(KS, per, strict=True)):
-        pr = random_problems(seed + 1000 * i, n, k)
-        pad = KMAX - k
-        out = {
-            "points": np.concatenate([pr["points"], np.zeros((n, pad, 3))], 1),
-            "normals": np.concatenate([pr["normals"], np.tile([0, 0, 1.0], (n, pad, 1))], 1),
-            "mu": np.concatenate([pr["mu"], np.full((n, pad), 0.5)], 1),
-            "f_min": np.concatenate([pr["f_min"], np.zeros((n, pad))], 1),
-            "active": np.concatenate([np.ones((n, k), bool), np.zeros((n, pad), bool)], 1),
-            "wrench": pr["wrench"],
-            "com": pr["com"],
-            "k": np.full(n, k),
-        }
-        parts.append(out)
-    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
-
-
-def clarabel_solve(pr: dict, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Clarabel SOCP one problem at a time; returns feasible, total, seconds/problem."""
+def clarabel(pr: dict) -> tuple[np.ndarray, np.ndarray, float]:
+    """Clarabel SOCP one problem at a time: feasible, total, seconds per problem."""
     from jaxdex.force import solve_exact
 
-    feas = np.zeros(len(idx), bool)
-    tot = np.zeros(len(idx))
+    n = len(pr["mu"])
+    feas, tot = np.zeros(n, bool), np.zeros(n)
     t0 = time.perf_counter()
-    for j, i in enumerate(idx):
-        k = int(pr["k"][i])
-        r = solve_exact(
-            pr["points"][i, :k],
-            pr["normals"][i, :k],
-            pr["mu"][i, :k],
-            pr["wrench"][i],
-            com=pr["com"][i],
-            f_min=pr["f_min"][i, :k],
-            cone="soc",
-        )
-        feas[j], tot[j] = r.feasible, r.total
-    return feas, tot, (time.perf_counter() - t0) / max(len(idx), 1)
+    for i in range(n):
+        r = solve_exact(pr["points"][i], pr["normals"][i], pr["mu"][i], pr["wrench"][i],
+                        com=pr["com"][i], f_min=pr["f_min"][i], cone="soc")
+        feas[i], tot[i] = r.feasible, r.total
+    return feas, tot, (time.perf_counter() - t0) / max(n, 1)
 
 
 def accuracy(pr, feas_ref, tot_ref, res) -> dict[str, float]:
-    """Agreement and optimality figures of a relaxed result against Clarabel."""
+    """Agreement and optimality of a relaxed result against Clarabel (cones checked in f64)."""
     f = np.asarray(res.feasible)
-    tot = np.asarray(res.total)
-    F = np.asarray(res.forces)
+    tot = np.asarray(res.total, float)
+    F = np.asarray(res.forces, float)
     both = f & feas_ref
     rel = np.abs(tot[both] / tot_ref[both] - 1.0) if both.any() else np.array([np.nan])
-    n = pr["normals"] / np.maximum(np.linalg.norm(pr["normals"], axis=-1, keepdims=True), 1e-30)
+    n = pr["normals"] / np.linalg.norm(pr["normals"], axis=-1, keepdims=True)
     fn = np.sum(F * n, -1)
     ft = np.linalg.norm(F - fn[..., None] * n, axis=-1)
-    scale = np.asarray(res.scale)[:, None]
-    act = pr["active"]
-    cone_viol = np.max(np.where(act, (ft - pr["mu"] * fn) / scale, 0.0))
-    fmin_viol = np.max(np.where(act, (pr["f_min"] - fn) / scale, 0.0))
+    scale = np.asarray(res.scale, float)[:, None]
     return {
         "agreement": float(np.mean(f == feas_ref)),
         "false_feasible": int(np.sum(f & ~feas_ref)),
         "false_infeasible": int(np.sum(~f & feas_ref)),
         "total_relerr_median": float(np.median(rel)),
         "total_relerr_p99": float(np.percentile(rel, 99)),
-        "cone_violation_max": float(max(cone_viol, 0.0)),
-        "fmin_violation_max": float(max(fmin_viol, 0.0)),
+        "total_relerr_max": float(np.max(rel)),
+        "cone_violation_max": float(max(np.max((ft - pr["mu"] * fn) / scale), 0.0)),
+        "fmin_violation_max": float(max(np.max((pr["f_min"] - fn) / scale), 0.0)),
         "nan": int(np.sum(~np.isfinite(tot)) + np.sum(~np.isfinite(F))),
     }
+
+
+def pad(pr: dict, K: int) -> dict:
+    """Pad problems to K contacts with released (inactive) slots."""
+    n, k = pr["mu"].shape
+    z = K - k
+    return {
+        "points": np.concatenate([pr["points"], np.zeros((n, z, 3))], 1),
+        "normals": np.concatenate([pr["normals"], np.tile([0, 0, 1.0], (n, z, 1))], 1),
+        "mu": np.concatenate([pr["mu"], np.full((n, z), 0.5)], 1),
+        "f_min": np.concatenate([pr["f_min"], np.zeros((n, z))], 1),
+        "active": np.concatenate([np.ones((n, k), bool), np.zeros((n, z), bool)], 1),
+        "wrench": pr["wrench"],
+        "com": pr["com"],
+    }
+
+
+def cat(prs: list[dict]) -> dict:
+    return {key: np.concatenate([p[key] for p in prs]) for key in prs[0]}
+
+
+def degenerate_cases(k: int = 3) -> dict:
+    """NaN point, zero normal, mu = 0 ring, single contact, coincident contacts, inf wrench."""
+    th = np.arange(k) * 2 * np.pi / k
+    p = np.stack([0.05 * np.cos(th), 0.05 * np.sin(th), 0 * th], 1)
+    base = dict(points=p, normals=-p / 0.05, mu=np.full(k, 0.5), f_min=np.zeros(k),
+                wrench=np.array([0, 0, -9.81, 0, 0, 0.0]), com=np.zeros(3),
+                active=np.ones(k, bool))
+    cases = []
+    for change in ("nan", "zero_normal", "mu0", "single", "coincident", "inf_wrench"):
+        c = {key: v.copy() for key, v in base.items()}
+        if change == "nan":
+            c["points"][0, 1] = np.nan
+        elif change == "zero_normal":
+            c["normals"][1] = 0.0
+        elif change == "mu0":
+            c["mu"][:] = 0.0
+        elif change == "single":
+            c["active"][1:] = False
+        elif change == "coincident":
+            c["points"][:] = p[0]
+            c["normals"][:] = -p[0] / 0.05
+        else:
+            c["wrench"][2] = np.inf
+        cases.append(c)
+    return {key: np.stack([c[key] for c in cases]) for key in base}
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--dtype", default="float32", choices=["float32", "float64"])
     ap.add_argument("--out", default=str(Path(__file__).parent / "results"))
     args = ap.parse_args(argv)
     import jax
 
-    if args.dtype == "float64":
-        jax.config.update("jax_enable_x64", True)
+    jax.config.update("jax_enable_x64", True)  # float32 runs keep float32 arrays
     import jax.numpy as jnp
     from jaxdex.kernels.force import default_params, solve_relaxed
 
+    from jaxdex.force import random_problems
+
     n_study = 400 if args.quick else 10_000
-    n_clar_time = 200 if args.quick else 2000
-    batches = (1, 16, 256, 4096) if args.quick else (1, 16, 256, 4096, 65536)
-    cold_iters = (10, 20, 30, 40) if not args.quick else (20, 30)
-    warm_iters = (3, 5, 10) if not args.quick else (5,)
-    dt = jnp.dtype(args.dtype)
-    rows: list[dict] = []
+    batches = (1, 4096) if args.quick else (1, 16, 256, 4096, 16384, 65536)
+    sweep_cold = (10, 15, 30) if not args.quick else (10,)
+    sweep_warm = (3, 5, 8) if not args.quick else (5,)
     host = f"{platform.node()} {platform.processor() or platform.machine()} cpus={os.cpu_count()}"
     stamp = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    rows: list[dict] = []
+    t_start = time.perf_counter()
+    solve = jax.jit(solve_relaxed, static_argnames=("iters", "planar"))
 
-    pr = padded_problems(0, n_study)
-    print(f"clarabel on {n_study} problems ...", file=sys.stderr)
-    feas_ref, tot_ref, clar_s = clarabel_solve(pr, np.arange(n_study))
-    rows.append(
-        dict(solver="clarabel_soc", metric="seconds_per_problem", value=clar_s, batch=1, iters=0)
-    )
-    rows.append(
-        dict(solver="clarabel_soc", metric="feasible_fraction", value=feas_ref.mean(), batch=0)
-    )
+    def call(pr, dt, iters, planar, init=None):
+        a = [jnp.asarray(pr[x], dt) for x in ("points", "normals", "mu", "wrench", "com", "f_min")]
+        act = pr.get("active")
+        return solve(*a, None, act, default_params(), iters=iters, planar=planar, init=init)
 
-    def run(data, iters, init=None, batch=None):
-        arr = {k: jnp.asarray(v, dt) for k, v in data.items() if k not in ("active", "k")}
-        f = jax.jit(solve_relaxed, static_argnames=("iters",))
-        return f(
-            arr["points"],
-            arr["normals"],
-            arr["mu"],
-            arr["wrench"],
-            arr["com"],
-            arr["f_min"],
-            None,
-            jnp.asarray(data["active"]),
-            default_params(),
-            iters=iters,
-            init=init,
-        )
+    def add(solver, metric, value, **kw):
+        rows.append(dict(solver=solver, metric=metric, value=value, **kw))
 
-    # accuracy vs iterations, cold
-    for it in cold_iters:
-        res = jax.block_until_ready(run(pr, it))
-        acc = accuracy(pr, feas_ref, tot_ref, res)
-        for name, v in acc.items():
-            rows.append(dict(solver="relaxed_cold", metric=name, value=v, batch=n_study, iters=it))
-        print(f"cold iters={it}: {acc}", file=sys.stderr)
-    # warm start: perturbed problems (contacts moved ~1 mm, normals ~1 deg, wrench ~2 %)
+    # 1. accuracy study: 8 sets (dim, k), Clarabel reference, relaxed cold in f64 and f32
+    per = n_study // (2 * len(KS))
+    sets = {}
+    for dim in (3, 2):
+        for k in KS:
+            pr = random_problems(10 * k + dim, per, k, shapes=SHAPES[dim])
+            feas, tot, sec = clarabel(pr)
+            sets[dim, k] = (pr, feas, tot)
+            add("clarabel_soc", "us_per_problem", sec * 1e6, dim=dim, k=k, batch=1)
+            add("clarabel_soc", "feasible_fraction", float(feas.mean()), dim=dim, k=k)
+            print(f"clarabel {dim}D k={k}: {sec * 1e6:.0f} us, feasible {feas.mean():.2f}",
+                  file=sys.stderr)
+    padded = {dim: cat([pad(sets[dim, k][0], max(KS)) for k in KS]) for dim in (3, 2)}
+    for dtn in ("float64", "float32"):
+        dt = jnp.dtype(dtn)
+        agg = []
+        for dim in (3, 2):
+            res_all = jax.block_until_ready(call(padded[dim], dt, COLD, dim == 2))
+            for i, k in enumerate(KS):
+                pr, feas, tot = sets[dim, k]
+                sl = slice(i * per, (i + 1) * per)
+                res = jax.tree.map(lambda a, sl=sl, k=k: a[sl, :k] if a.ndim > 1 else a[sl],
+                                   res_all)
+                acc = accuracy(pr, feas, tot, res)
+                agg.append((pr, feas, tot, res))
+                for name, v in acc.items():
+                    add("relaxed_cold", name, v, dtype=dtn, dim=dim, k=k, batch=per, iters=COLD)
+                print(f"{dtn} {dim}D k={k}: {acc}", file=sys.stderr)
+        f = np.concatenate([np.asarray(r.feasible) for _, _, _, r in agg])
+        fr = np.concatenate([x[1] for x in agg])
+        rel = np.concatenate([
+            np.abs(np.asarray(r.total, float) / t - 1)[np.asarray(r.feasible) & fe]
+            for _, fe, t, r in agg
+        ])
+        for name, v in (("agreement", float(np.mean(f == fr))),
+                        ("total_relerr_median", float(np.median(rel))),
+                        ("total_relerr_p99", float(np.percentile(rel, 99))),
+                        ("problems", int(len(f)))):
+            add("relaxed_cold", name, v, dtype=dtn, dim="all", k="all", iters=COLD)
+        deg = degenerate_cases()
+        r = call(deg, dt, COLD, False)
+        nan = sum(int(np.sum(~np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(r))
+        add("relaxed_cold", "degenerate_nan", nan, dtype=dtn, dim=3, k=3, batch=6, iters=COLD)
+        add("relaxed_cold", "degenerate_flagged_feasible", int(np.sum(np.asarray(r.feasible))),
+            dtype=dtn, dim=3, k=3, batch=6, iters=COLD)
+
+    # 2. iterations: cold and warm (perturbed problems: contacts ~1 mm, normals ~1 deg,
+    #    wrench ~2 %) on the k = 3 sets, float32 (the planner's setting)
     rng = np.random.default_rng(7)
-    base_it = 30
-    prev = jax.block_until_ready(run(pr, base_it))
-    pert = dict(pr)
-    pert["points"] = pr["points"] + rng.normal(size=pr["points"].shape) * 1e-3
-    nrm = pr["normals"] + rng.normal(size=pr["normals"].shape) * 0.017
-    pert["normals"] = nrm
-    pert["wrench"] = pr["wrench"] * (1 + 0.02 * rng.normal(size=pr["wrench"].shape))
-    feas_p, tot_p, _ = clarabel_solve(pert, np.arange(n_study))
-    for it in warm_iters:
-        for mode, init in (("cold", None), ("warm", prev)):
-            res = jax.block_until_ready(run(pert, it, init=init))
+    for dim in (3, 2):
+        pr, feas, tot = sets[dim, 3]
+        pert = dict(pr)
+        pert["points"] = pr["points"] + rng.normal(size=pr["points"].shape) * 1e-3
+        nrm = pr["normals"] + rng.normal(size=pr["normals"].shape) * 0.017
+        if dim == 2:
+            pert["points"][..., 2] = 0.0
+            nrm[..., 2] = 0.0
+        pert["normals"] = nrm
+        pert["wrench"] = pr["wrench"] * (1 + 0.02 * rng.normal(size=pr["wrench"].shape))
+        feas_p, tot_p, _ = clarabel(pert)
+        for it in sweep_cold if dim == 3 else ():
+            res = call(pr, jnp.float32, it, dim == 2)
+            for name, v in accuracy(pr, feas, tot, res).items():
+                add("relaxed_cold", name, v, dtype="float32", dim=dim, k=3, iters=it)
+        prev = call(pr, jnp.float32, COLD, dim == 2)
+        for it in sweep_warm if dim == 3 else (WARM,):
+            res = call(pert, jnp.float32, it, dim == 2, init=(prev.forces, prev.dual))
             acc = accuracy(pert, feas_p, tot_p, res)
             for name, v in acc.items():
-                rows.append(
-                    dict(solver=f"relaxed_{mode}_perturbed", metric=name, value=v, iters=it)
-                )
-            print(f"{mode} perturbed iters={it}: {acc}", file=sys.stderr)
+                add("relaxed_warm_perturbed", name, v, dtype="float32", dim=dim, k=3, iters=it)
+            print(f"warm {dim}D iters={it}: {acc}", file=sys.stderr)
 
-    # throughput (cold, default iterations) and Clarabel on the same problems
-    t_iters = 30
-    idx_t = np.arange(min(n_clar_time, n_study))
-    _, _, clar_t = clarabel_solve(pr, idx_t)
-    rows.append(
-        dict(solver="clarabel_soc", metric="problems_per_s", value=1 / clar_t, batch=1, iters=0)
-    )
-    for warm in (False, True):
-        for B in batches:
-            rep = np.resize(np.arange(n_study), B)
-            data = {k: v[rep] for k, v in pr.items()}
-            arr = {k: jnp.asarray(v, dt) for k, v in data.items() if k not in ("active", "k")}
-            act = jnp.asarray(data["active"])
-            its = 5 if warm else t_iters
-            f = jax.jit(solve_relaxed, static_argnames=("iters",))
-            init = None
-            if warm:
-                init = jax.block_until_ready(run(data, t_iters)).forces
-            t0 = time.perf_counter()
-            call = lambda f=f, arr=arr, act=act, its=its, init=init: f(  # noqa: E731
-                arr["points"],
-                arr["normals"],
-                arr["mu"],
-                arr["wrench"],
-                arr["com"],
-                arr["f_min"],
-                None,
-                act,
-                default_params(),
-                iters=its,
-                init=init,
-            )
-            jax.block_until_ready(call())
-            compile_s = time.perf_counter() - t0
-            reps = max(3, int(2e5 // B)) if not args.quick else 3
-            reps = min(reps, 200)
-            t0 = time.perf_counter()
-            for _ in range(reps):
-                out = call()
-            jax.block_until_ready(out)
-            per = (time.perf_counter() - t0) / reps
-            name = "relaxed_warm" if warm else "relaxed_cold"
-            pps = B / per
-            rows += [
-                dict(solver=name, metric="compile_s", value=compile_s, batch=B, iters=its),
-                dict(solver=name, metric="problems_per_s", value=pps, batch=B, iters=its),
-                dict(
-                    solver=name,
-                    metric="speedup_vs_clarabel",
-                    value=pps * clar_t,
-                    batch=B,
-                    iters=its,
-                ),
-            ]
-            print(
-                f"{name} B={B} iters={its}: {pps:.3g}/s ({pps * clar_t:.0f}x clarabel), "
-                f"compile {compile_s:.1f}s",
-                file=sys.stderr,
-            )
+    # 3. throughput, 3D k = 3 problems repeated to the batch size, vs Clarabel on them
+    pr3, _, _ = sets[3, 3]
+    clar_s = next(r["value"] for r in rows if r["metric"] == "us_per_problem" and r.get("k") == 3
+                  and r.get("dim") == 3) * 1e-6
+    for dtn in ("float32", "float64"):
+        dt = jnp.dtype(dtn)
+        for warm in (False, True):
+            for B in batches:
+                if not args.quick and (warm or dtn == "float64") and B not in (
+                    (16384,) if warm else (4096, 16384)
+                ):
+                    continue  # compile budget: the full batch sweep in float32 cold only
+                rep = np.resize(np.arange(len(pr3["mu"])), B)
+                data = {key: v[rep] for key, v in pr3.items() if key != "shape"}
+                its = WARM if warm else COLD
+                init = None
+                if warm:
+                    prev = call(data, dt, COLD, False)
+                    init = (prev.forces, prev.dual)
+                t0 = time.perf_counter()
+                jax.block_until_ready(call(data, dt, its, False, init))
+                compile_s = time.perf_counter() - t0
+                reps = max(3, min(50, int(2e5 // (B * its))))
+                times = []
+                for _ in range(reps):
+                    t0 = time.perf_counter()
+                    jax.block_until_ready(call(data, dt, its, False, init))
+                    times.append(time.perf_counter() - t0)
+                sec = float(np.median(times)) / B
+                name = "relaxed_warm" if warm else "relaxed_cold"
+                kw = dict(dtype=dtn, dim=3, k=3, batch=B, iters=its)
+                add(name, "compile_s", compile_s, **kw)
+                add(name, "us_per_problem", sec * 1e6, **kw)
+                add(name, "problems_per_s", 1.0 / sec, **kw)
+                add(name, "speedup_vs_clarabel", clar_s / sec, **kw)
+                print(f"{name} {dtn} B={B} iters={its}: {sec * 1e6:.2f} us/problem "
+                      f"({clar_s / sec:.0f}x clarabel), compile {compile_s:.1f}s", file=sys.stderr)
+    add("benchmark", "wall_s", time.perf_counter() - t_start)
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     suffix = "_quick" if args.quick else ""
     with open(out / f"force{suffix}.csv", "w", newline="") as fh:
-        wr = csv.DictWriter(fh, fieldnames=["solver", "metric", "value", "batch", "iters"])
+        wr = csv.DictWriter(fh, fieldnames=FIELDS)
         wr.writeheader()
         for r in rows:
-            wr.writerow({k: r.get(k, "") for k in wr.fieldnames})
-    write_md(out / f"force{suffix}.md", rows, host, stamp, args, n_study, clar_t)
+            wr.writerow({key: r.get(key, "") for key in FIELDS})
+    write_md(out / f"force{suffix}.md", rows, host, stamp, args, n_study)
     return 0
 
 
-def write_md(path, rows, host, stamp, args, n_study, clar_t) -> None:
-    cmd = "benchmarks/force.py" + (" --quick" if args.quick else "") + f" --dtype {args.dtype}"
+def _fmt(v) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+def write_md(path, rows, host, stamp, args, n_study) -> None:
+    cmd = "benchmarks/force.py" + (" --quick" if args.quick else "")
     lines = [
-        "# Relaxed force solve vs Clarabel",
+        "# Relaxed force solve (barrier Newton) vs Clarabel",
         "",
-        f"Machine: {host}; {stamp}; command: `.venv/bin/python {cmd}`; dtype {args.dtype}.",
-        f"Study: {n_study} problems, k in {{2,3,4,6}} (padded to 6), seed 0. "
-        f"Clarabel SOCP {clar_t * 1e6:.0f} us/problem (Python set-up included).",
-        "Feasible = residual <= 1e-3 * (|w_f| + |w_t|/L + max f_min). Measured while other",
-        "engineers shared the 2 cores: rerun on a quiet machine for final numbers.",
+        f"Machine: {host}; {stamp}; command: `.venv/bin/python {cmd}`.",
+        "The 2 cores were SHARED with other engineers' jobs while this ran (load average",
+        "around 10): timings are noisy and pessimistic; rerun on a quiet machine.",
+        f"Study: {n_study} problems, 3D and 2D, k in {{2,3,4,6}}, seeds 10k+dim. Feasible =",
+        "rel_residual = ||[sum f + w_f, (sum r x f + w_t)/L]|| / scale <= 1e-3 (scale = "
+        "||[w_f, w_t/L]|| + max f_min). Clarabel SOCP timed one at a time, Python set-up "
+        "included.",
+        f"Default iterations: cold {COLD}, warm {WARM}. Errors are relative "
+        "(|total/total_ref - 1|) on problems both call feasible; cone violations relative to "
+        "scale.",
         "",
-        "| solver | metric | batch | iters | value |",
-        "|---|---|---|---|---|",
     ]
-    for r in rows:
-        v = r["value"]
-        vs = f"{v:.4g}" if isinstance(v, float) else str(v)
-        lines.append(
-            f"| {r['solver']} | {r['metric']} | {r.get('batch', '')} | "
-            f"{r.get('iters', '')} | {vs} |"
-        )
+    sections = [
+        ("Accuracy vs Clarabel (cold)", lambda r: r["solver"] == "relaxed_cold"
+         and r.get("batch") not in (None, "") and r["metric"] in (
+             "agreement", "false_feasible", "false_infeasible", "total_relerr_median",
+             "total_relerr_p99", "cone_violation_max", "nan") and r.get("iters") == COLD),
+        ("All problems together", lambda r: r.get("dim") == "all"),
+        ("Degenerate input (6 cases)", lambda r: r["metric"].startswith("degenerate")),
+        ("Iterations (k = 3, float32)", lambda r: r.get("batch") in (None, "")
+         and r.get("dim") in (2, 3) and r["metric"] in (
+             "agreement", "total_relerr_median", "total_relerr_p99")),
+        ("Throughput (3D, k = 3)", lambda r: r["metric"] in (
+            "us_per_problem", "problems_per_s", "speedup_vs_clarabel", "compile_s")),
+        ("Clarabel", lambda r: r["solver"] == "clarabel_soc"),
+    ]
+    for title, pred in sections:
+        head = "| solver | dtype | dim | k | metric | batch | iters | value |"
+        lines += [f"## {title}", "", head, "|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            if pred(r) and not (title != "Clarabel" and r["solver"] == "clarabel_soc"):
+                lines.append("| " + " | ".join(_fmt(r.get(key, "")) for key in (
+                    "solver", "dtype", "dim", "k", "metric", "batch", "iters", "value")) + " |")
+        lines.append("")
+    wall = next((r["value"] for r in rows if r["metric"] == "wall_s"), 0.0)
+    lines.append(f"Benchmark wall time {wall:.0f} s.")
     Path(path).write_text("\n".join(lines) + "\n")
 
 

@@ -11,14 +11,28 @@ second-order cone truncated at f_min), the ray {lambda (n_i - mu_i s_i), lambda 
 for a sliding contact (slip direction s_i, kinetic friction) and {0} for a released agent.
 Normals point INTO the object, forces act ON the object, the wrench is the external one.
 
-Default method (``method="ipm"``): a fixed-step barrier Newton method (infeasible start,
-barrier weight decreasing geometrically from ``bar0`` to ``bar_end`` and kept >= 10 x the
-equilibrium residual while infeasible; per-contact 3x3 blocks, 6x6 Schur complement by an
-unrolled Cholesky; the step is corrected to satisfy the linearised equilibrium exactly,
-limited to 95 % of the way to the cone boundary and accepted only if the residual does not
-grow). Iterates stay strictly inside the cones. Known gap: reverse-mode gradients through
-the unrolled IPM overflow (tests/test_force_relaxed.py marks that check xfail); the smooth
-variant's forward values are fine.
+Default method (``method="ipm"``): a fixed-iteration barrier Newton method, one damped
+Newton step per barrier weight (geometric from ``bar0``, or ``bar_warm`` when warm-started,
+to ``bar_end``; kept >= 10 x the equilibrium residual while that is large), infeasible
+start. Per contact, in its local frame, a 3x3 (2D: 2x2) Jacobi-scaled Cholesky block; the
+6 x 6 (2D: 3 x 3) Schur complement carries the ridge 1/``penalty``; the step is projected so
+that a full step meets the linearised equilibrium exactly, and limited to 95 % of the way
+to the cone boundary. Iterates stay strictly inside the cones. The code is scalar
+arithmetic on batch-last arrays with the static k of the call (no padding, no batched
+small matrix products), so XLA vectorises it over the batch. ``planar=True`` uses the
+3-row (fx, fy, tz) system with in-plane variables.
+
+Gradients (both variants) come from implicit differentiation (``jax.custom_vjp``) of the
+stationarity of the penalty-barrier objective
+
+    Phi(y) = sum_i [||y_i|| - bar log(mu^2 c_i^2 - |t_i|^2) - bar log(c_i - f_min)]
+             + penalty/2 ||G y + w||^2,
+
+never through the unrolled loop. ``smooth=True`` makes this exact: norms smoothed by eps,
+the last quarter of the iterations held at the final barrier weight max(bar_end, eps)
+without the equality projection, so the returned forces are the stationary point of Phi
+(the smooth total is then within ~2 k eps * scale of the optimum); its gradients with
+respect to points, normals and mu match central differences (tests/test_force_relaxed.py).
 
 Alternative (``method="admm"``): fixed-iteration over-relaxed ADMM (an equivalent
 formulation of the design's
@@ -309,8 +323,9 @@ def solve_relaxed(
     points, normals (...,k,3) world (normals into the object); mu, f_min (...,k) or
     scalars; wrench (...,6) external [force, torque about com]; com (...,3); slip (...,k,3)
     (nonzero tangential row = sliding) or None; active (...,k) bool or None (all active).
-    ``iters`` fixed ADMM iterations (static). Returns RelaxedResult (see class doc).
-    Recommended: iters=30 cold, 5-10 warm (see benchmarks/results/force_quick.md).
+    ``iters`` fixed iterations (static). Returns RelaxedResult (see class doc).
+    Recommended (IPM): iters=20 cold, 5 warm (see benchmarks/results/force.md). The IPM
+    ``dual`` field is zeros (kept for the interface; ADMM stores its scaled dual there).
     Call under jit (e.g. ``jax.jit(solve_relaxed, static_argnames=("iters", ...))``).
     """
     if cone != "soc":
