@@ -115,3 +115,38 @@ def test_mjx_agrees_with_mujoco(runs):
         assert [w["pass"] for w in vc["worlds"]] == [w["pass"] for w in vm["worlds"]]
         if name == "box":
             assert np.max(np.abs(pc - pm)) < 5e-4 and np.max(np.abs(ac - am)) < 1.0
+
+
+def test_cone_ratio_closed_form():
+    from jaxdex.mjcheck import cone_ratio
+
+    n = np.array([[[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]])
+    f = np.array([[[0.3, 0.4, 2.0], [0.0, 0.0, 0.0]]])  # |f_t| = 0.5, f_n = 2
+    r = cone_ratio(f, n, np.array([0.5, 0.8]))
+    np.testing.assert_allclose(r, [[0.5, 0.0]])
+
+
+def test_forces_on_cone_edge_fail_with_warning(runs, tmp_path):
+    """The box carry with the minimum-force SOC forces (|f_t| = mu f_n exactly) slips in
+    physics; the verdict says why."""
+    import json
+    import shutil
+
+    from jaxdex.force import solve_exact
+    from jaxdex.planjson import write_plan
+
+    for f in ("scene.toml", "trajectory.csv"):
+        shutil.copy(runs["box"] / f, tmp_path / f)
+    d = json.loads((runs["box"] / "plan.json").read_text())
+    w = np.concatenate([d["object"]["mass"] * np.array(d["gravity"]), np.zeros(3)])
+    for ph in d["phases"]:
+        pts = np.array([a["contact_point"] for a in ph["agents"]])
+        nrm = np.array([a["normal"] for a in ph["agents"]])
+        r = solve_exact(pts, nrm, 0.8, w, com=np.array(ph["object_pose"]["position"]),
+                        cone="soc", f_min=0.2)
+        for a, fa in zip(ph["agents"], np.asarray(r.forces), strict=True):
+            a["force"] = fa.tolist()
+    write_plan(tmp_path / "plan.json", d)
+    v = check_run(tmp_path, C)
+    assert v["max_cone_ratio"] == pytest.approx(1.0, abs=1e-3)
+    assert not v["pass"] and any("cone edge" in s for s in v["warnings"])
