@@ -10,7 +10,8 @@ simulates the plan:
   about the com) and zero own friction (MuJoCo takes the max over the two geoms, so the
   agent's / obstacle's mu applies); obstacles are static plane / box geoms;
 - each fingertip is a free sphere body driven by an applied wrench (xfrc_applied):
-  force ``u = K (c(t) - x) + f(t) - D xd - m_tip g`` with c(t) the planned centre, f(t)
+  force ``u = K (c(t) - x) + f(t) - D (xd - cd(t)) - m_tip g`` with c(t) the planned
+  centre and cd(t) its velocity (feed-forward: no tracking lag), f(t)
   the planned contact force (on the object, interpolated between phases), K = kt (I -
   n n^T) + (f.n / press) n n^T and n(t) the inward normal (body-frame interpolated); so at
   the planned centre the tip pushes exactly the planned force, its normal stiffness puts
@@ -18,7 +19,8 @@ simulates the plan:
   planned force gives way along the normal. Agents out of contact are servoed with K =
   kt I. The tip's orientation follows the plan's ``fingertip_quaternion`` (slerp between
   phases; carried with the object when absent) by a stiff rotational servo (kr,
-  rot_damping; tip inertia ``tip_inertia``), so rolling and carrying are reproduced.
+  rot_damping on the error to the planned angular velocity; tip inertia
+  ``tip_inertia``), so rolling and carrying are reproduced.
 - runs are batched over randomised object mass and friction (world 0 nominal, then
   ``randomise`` worlds with factors uniform in [1 - spread, 1 + spread]).
 
