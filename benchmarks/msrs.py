@@ -1,7 +1,7 @@
 """MSRS benchmark: optimality, TOPP-RA ratio, improved vs original, limits, speed.
 
     .venv/bin/python benchmarks/msrs.py            # full (50 paths, 1000-path batch)
-    .venv/bin/python benchmarks/msrs.py --quick    # smoke run
+    .venv/bin/python benchmarks/msrs.py --quick    # smoke run (writes msrs.quick.*)
 
 Random smooth path generator (seeded, ``gen_path``): seed s -> numpy default_rng(s),
 n = 8 points in d = 6 joints, points = cumulative sum of N(0, 0.5^2) rad steps, cubic
@@ -98,7 +98,7 @@ def main(argv=None) -> int:
 
     from jaxdex import msrs
     from jaxdex.jaxsetup import enable_compilation_cache
-    from jaxdex.paths import cubic_spline, polyline
+    from jaxdex.paths import cubic_spline
 
     enable_compilation_cache()
     n_paths = 10 if args.quick else 50
@@ -158,6 +158,15 @@ def main(argv=None) -> int:
     row("improved_gain_min", "improved_vs_original", gain.min(), "%", n_paths, "must be >= 0")
     row("improved_gain_max", "improved_vs_original", gain.max(), "%", n_paths)
     row("toppra_runtime_median", "2001_gridpoints", 1e3 * np.median(topp_rt), "ms", n_paths)
+    from jaxdex.paths import load_path
+
+    spec = load_path(ROOT / "configs" / "paths" / "spline6.toml")
+    cp = spec.build()
+    tc_, _ = toppra_time(cp.points, cp.point_lambda, spec.vmax, spec.amax)
+    for m in msrs.MODES:
+        tr = msrs.plan(cp, spec.vmax, spec.amax, spec.jmax, mode=m)
+        row("toppra_ratio", f"configs/paths/spline6.toml_{m}", tr.duration / tc_, "1", 1,
+            "goal <= 1.15")
 
     # 6. speed of one 20-point path (76 cells -> bucket 128)
     p20 = cubic_spline(gen_path(7, n=20))
@@ -166,7 +175,7 @@ def main(argv=None) -> int:
     lims = [msrs.pad_limits(x, d) for x in (V6, A6, J6)]
     for m in msrs.MODES:
         with jax.enable_x64(True):
-            args_ = (b, c, st, *lims, msrs._params(None), np.float64(0.0), m, 2)
+            args_ = (b, c, st, *lims, msrs._params(None), np.float64(0.0), m, 1)
             t0 = time.perf_counter()
             jax.block_until_ready(msrs._plan_jit(*args_))
             row("compile_s", f"20pt_{m}", time.perf_counter() - t0, "s", 1,
@@ -188,7 +197,7 @@ def main(argv=None) -> int:
     blims = [msrs.pad_limits(np.broadcast_to(x, (n_batch, 6)), db) for x in (V6, A6, J6)]
     for m in msrs.MODES:
         with jax.enable_x64(True):
-            bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 2)
+            bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 1)
             t0 = time.perf_counter()
             jax.block_until_ready(msrs._plan_batch_jit(*bargs))
             row("compile_s", f"batch{n_batch}_{m}", time.perf_counter() - t0, "s")
@@ -197,12 +206,14 @@ def main(argv=None) -> int:
         row(f"batch{n_batch}_median", m, 1e3 * med, "ms", max(3, reps // 5), "goal <= 100")
         row(f"batch{n_batch}_min", m, 1e3 * mn, "ms", max(3, reps // 5))
         with jax.enable_x64(True):
-            bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 2, False)
+            bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 1, True)
             jax.block_until_ready(msrs._plan_batch_jit(*bargs))
             med, mn = timeit(lambda a=bargs: jax.block_until_ready(msrs._plan_batch_jit(*a)),
                              max(3, reps // 5))
-        row(f"batch{n_batch}_noverify_median", m, 1e3 * med, "ms", max(3, reps // 5),
-            "without the sampled verification (step 4)")
+            vr = float(np.max(msrs._plan_batch_jit(*bargs)[1].max_ratio))
+        row(f"batch{n_batch}_with_check_median", m, 1e3 * med, "ms", max(3, reps // 5),
+            "plus the optional sampled limit check (not needed: bounds are rigorous)")
+        row("batch_sampled_limit_ratio_max", m, vr, "1", n_batch, "must be <= 1.001")
     sub = bpaths[: 20 if args.quick else 100]
     t_topp = sum(toppra_time(p.points, p.point_lambda, V6, A6)[1] for p in sub)
     row("toppra_runtime_per_path", "batch_paths_2001_gridpoints", 1e3 * t_topp / len(sub), "ms",
@@ -217,11 +228,11 @@ def main(argv=None) -> int:
         med, mn = timeit(lambda tr=tr, e=extra: tr.append(e, 0.5 * tr.duration), reps)
         row("append_replan_median", m, 1e3 * med, "ms", reps, "goal <= 1")
         row("append_replan_min", m, 1e3 * mn, "ms", reps)
-    _ = polyline
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "msrs.csv", "w", newline="") as f:
+    stem = "msrs.quick" if args.quick else "msrs"
+    with open(out / f"{stem}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
@@ -235,13 +246,47 @@ def main(argv=None) -> int:
         f"- command: `.venv/bin/python {cmd}`",
         "- generator: see benchmarks/msrs.py docstring (seeded random smooth 6-joint paths)",
         "- note: timings measured while other jobs shared the CPU are noisy; rerun on a "
-        "quiet machine.", "",
-        "| metric | case | value | unit | n | note |", "|---|---|---|---|---|---|",
+        "quiet machine.",
+        f"- load average at the end of the run: {__import__('os').getloadavg()[0]:.1f}", "",
     ]
+    val = {(r["metric"], r["case"]): r["value"] for r in rows}
+    nb = n_batch
+    targets = [
+        ("straight segment vs ruckig, max rel. error", "<= 1e-3",
+         max(val[("straight_vs_ruckig_max_relerr", m)] for m in msrs.MODES), 1e-3),
+        ("stopping polyline vs sum of segment optima, max rel. error", "<= 5e-3",
+         max(val[("polyline_vs_sum_max_relerr", m)] for m in msrs.MODES), 5e-3),
+        ("limit ratio at 1 kHz, max", "<= 1.001",
+         max(val[("limit_ratio_max_1khz", m)] for m in msrs.MODES), 1.001),
+        ("MSRS / TOPP-RA, min (never below)", ">= 0.998",
+         min(val[("toppra_ratio_min", m)] for m in msrs.MODES), None),
+        ("improved MSRS / TOPP-RA, mean (price of jerk)", "<= 1.15",
+         val[("toppra_ratio_mean", "improved")], 1.15),
+        ("improved vs original, min gain %", ">= 0",
+         val[("improved_gain_min", "improved_vs_original")], None),
+        ("improved vs original, mean gain %", ">= 2",
+         val[("improved_gain_mean", "improved_vs_original")], None),
+        ("20-point path, kernel median ms (improved)", "<= 1",
+         val[("plan_20pt_kernel_median", "improved")], 1.0),
+        ("20-point path, plan() median ms (improved)", "<= 1",
+         val[("plan_20pt_end_to_end_median", "improved")], 1.0),
+        (f"{nb} paths batched, median ms (improved)", "<= 100",
+         val[(f"batch{nb}_median", "improved")], 100.0),
+        ("append re-plan, median ms (improved)", "<= 1",
+         val[("append_replan_median", "improved")], 1.0),
+    ]
+    lower = {">= 0.998": 0.998, ">= 0": 0.0, ">= 2": 2.0}
+    lines += ["## Targets of issue 5 (measured in this run)", "",
+              "| target | goal | measured | met |", "|---|---|---|---|"]
+    for name, goal, v, hi in targets:
+        ok = v <= hi if hi is not None else v >= lower[goal]
+        lines.append(f"| {name} | {goal} | {v:.4g} | {'yes' if ok else 'NO'} |")
+    lines += ["", "## All measurements", "",
+              "| metric | case | value | unit | n | note |", "|---|---|---|---|---|---|"]
     lines += [f"| {r['metric']} | {r['case']} | {r['value']:.6g} | {r['unit']} | {r['n']} | "
               f"{r['note']} |" for r in rows]
-    (out / "msrs.md").write_text("\n".join(lines) + "\n")
-    print(f"wrote {out / 'msrs.csv'} and {out / 'msrs.md'}")
+    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out / (stem + '.csv')} and {out / (stem + '.md')}")
     return 0
 
 

@@ -453,7 +453,9 @@ def _plans(breaks, cl: CellLimits, stops, w0, mode: str, rounds: int, lims: tupl
         best = _select(new.fits & (new.time < best.time), new, best)
         return new, gcap, gstop, best
 
-    state = jax.lax.fori_loop(0, rounds, one_round, (orig, ncap, stops, orig))
+    state = (orig, ncap, stops, orig)
+    for r in range(rounds):  # unrolled: rounds is small and static
+        state = one_round(r, state)
     return orig, state[-1]
 
 
@@ -522,7 +524,7 @@ def verify_ratio(law: TimeLaw, breaks: Array, coefs: Array, vmax: Array, amax: A
 
 def plan_law(breaks: Array, coefs: Array, stops: Array, vmax: Array, amax: Array,
              jmax: Array, params: MSRSParams, w0: Array | float = 0.0, *,
-             mode: str = "improved", rounds: int = 2, samples: int = 17,
+             mode: str = "improved", rounds: int = 1, samples: int = 17,
              verify: bool = False) -> tuple[TimeLaw, PlanInfo]:
     """MSRS time law of one path.
 
