@@ -93,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
         f"- machine: {platform.machine()}, {os.cpu_count()} CPUs, load average {load:.1f}, "
         f"Python {platform.python_version()}, jax {jax.__version__} (cpu), float64",
         f"- command: `.venv/bin/python benchmarks/check.py {' '.join(argv or sys.argv[1:])}`",
-        "- workload: jaxdex.mjcheck.demo_run box (3 tips, lift + turn), dt = 2 ms",
+        "- workload: jaxdex.mjcheck.demo_run box (3 tips, lift + turn), "
+        f"dt = {check_config().timestep * 1e3:g} ms (CheckConfig default)",
         "- note: shared, heavily loaded 2-core machine: noisy; rerun on a quiet machine. "
         "compile_s_est = first call - steady call; with the persistent cache on it may be "
         "a cache load, not a cold compile (use --no-cache).", "",

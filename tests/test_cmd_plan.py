@@ -285,3 +285,18 @@ def test_progress_bar_text():
     assert lines[0].startswith("plan x [") and "0/200" in lines[0] and "compiling" in lines[0]
     assert "100.0% 200/200" in lines[1] and "best 1.25" in lines[1] and "acc 0.5" in lines[1]
     assert lines[2] == "done"
+
+
+def test_polish_failure_keeps_plan(tmp_path):
+    """--polish on a plan the polisher cannot rebuild (the fake plan's scene is not a
+    Scene): warning on stderr, the annealed plan written, exit 0, error in summary.json."""
+    out = tmp_path / "run"
+    r = fake_cli(tmp_path, "plan", SCENE, "--steps", "10", "--chunk", "10", "--no-plots",
+                 "--quiet", "--out", out, "--polish", "--polish-steps", "2")
+    assert r.returncode == 0, r.stderr
+    assert "polishing failed" in r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["polish"]["accepted"] is False and summary["polish"]["error"]
+    assert validate.validate(out / "plan.json")["pass"]
+    assert not (out / "plan_unpolished.json").exists()
+    assert (out / "trajectory.csv").is_file()
