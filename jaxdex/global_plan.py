@@ -1083,7 +1083,8 @@ def run_command(args: Any, scene: Any, scene_path: Path, out: Path, t_start: flo
     if getattr(args, "time_limit", None):
         overrides["time_limit_s"] = float(args.time_limit)
     out.mkdir(parents=True, exist_ok=True)
-    names = ("plan.json", "summary.json", "config.json", "scene.toml", "run.mcap", "plan.png")
+    names = ("plan.json", "summary.json", "config.json", "scene.toml", "run.mcap", "plan.png",
+             "trajectory.csv")
     for name in names:
         if (out / name).is_file():
             (out / name).unlink()
@@ -1097,6 +1098,11 @@ def run_command(args: Any, scene: Any, scene_path: Path, out: Path, t_start: flo
     d["subgoals"], d["relocations"] = extra["subgoals"], extra["relocations"]
     write_plan(out / "plan.json", d)
     outputs = {n: str(out / n) for n in names[:5]}
+    from jaxdex.cmd_plan import timing_step
+
+    timing, timing_error = timing_step(out, d)  # trajectory.csv: `jaxdex check DIR` runs on it
+    if timing_error is None:
+        outputs["trajectory.csv"] = str(out / "trajectory.csv")
     try:
         from jaxdex.mcaplog import McapLog
 
@@ -1130,6 +1136,8 @@ def run_command(args: Any, scene: Any, scene_path: Path, out: Path, t_start: flo
                        "failed": [k for k, c in report["checks"].items() if not c["pass"]],
                        "failures": report["failures"][:10]},
         **summary_extra(gplan),
+        "duration": None if timing is None else timing["msrs_duration"],
+        "timing": timing, "timing_error": timing_error,
         "outputs": outputs,
     }
     write_json(out / "summary.json", summary)

@@ -177,6 +177,13 @@ def test_cli_global_plan(tmp_path):
     assert summary["relocations"] and summary["subgoals"][0]["edge"] == "start"
     d = json.loads((out / "plan.json").read_text())
     assert validate(d)["pass"]
+    from jaxdex.timing import read_trajectory_csv
+
+    tr = read_trajectory_csv(out / "trajectory.csv")  # `jaxdex check DIR` reads this
+    goal = load_scene(SCENES / "planar_wall.toml").task.goal
+    assert np.allclose(tr["position"][-1], goal.position, atol=1e-9)
+    assert abs(abs(float(tr["quaternion"][-1] @ np.asarray(goal.quaternion))) - 1) < 1e-9
+    assert np.all(np.diff(tr["t"]) > 0) and summary["duration"] > 0
     r = subprocess.run([sys.executable, "-m", "jaxdex.cli", "plan",
                         str(SCENES / "planar_wall.toml"), "--planner", "global",
                         "--no-pseudo-agents", "--out", str(tmp_path / "off"), "--no-plots",
