@@ -63,9 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     q = args.quick
     scenes = args.scenes or (["box_3f_rotate"] if q else ["box_3f_rotate", "sphere_3f_roll"])
     seeds = args.seeds or [0]
-    chains = args.chains or (32 if q else 128)
-    steps = args.steps or (100 if q else 300)
-    psteps = args.polish_steps or (20 if q else 60)
+    chains = args.chains or (32 if q else 64)
+    steps = args.steps or (100 if q else 200)
+    psteps = args.polish_steps or (20 if q else 40)
     rnd = args.randomise if args.randomise is not None else (0 if q else 2)
 
     from jaxdex import local_plan, polish
