@@ -167,7 +167,13 @@ class GlobalOptions:
     clearance (m): fingertip clearance while travelling (default 0.5 radius);
     w_energy, w_reloc: cost weights (metres per energy unit; metres per relocation,
     times the scene's Krel); epsilon: heuristic inflation (1 = A*);
-    max_expansions, time_limit_s: search budget (then the task is reported unsolvable).
+    max_expansions, time_limit_s: search budget (then the task is reported unsolvable);
+    anneal_edges: most annealed motion edges per search (0 = carried edges only); when the
+    search with carried edges only finds no plan, it is rerun with annealed edges, tried on
+    a lattice move toward the goal when carrying the grasp fails, each one local plan
+    (``jaxdex.local_plan.plan``, ``anneal_chains`` x ``anneal_steps``, ``anneal_phases``
+    phases per edge, None = the scene's) whose agents roll / slide; its final contacts
+    become new candidates (chained edges). All annealed edges share one compiled kernel.
     """
 
     rot_step: float | None = None
@@ -186,6 +192,10 @@ class GlobalOptions:
     max_expansions: int = 20000
     time_limit_s: float = 600.0
     margin: float | None = None
+    anneal_edges: int = 6
+    anneal_chains: int = 128
+    anneal_steps: int = 300
+    anneal_phases: int | None = 8
 
 
 @dataclass
@@ -485,6 +495,7 @@ class GlobalPlanner:
         self.obj = _obj_dict(scene)
         self.L = float(shapes.bounding_radius(scene.object.shape, scene.object.size))
         self.cand, self.cand_n = candidate_contacts(scene, self.opt.grid, self.opt.extent)
+        self.n_cand0 = len(self.cand)  # landings of relocations use only the lattice set
         self.features = feature_points(scene)
         self.radius = np.array([float(a.radius) for a in scene.agents])
         self.mu = np.array([float(a.mu) for a in scene.agents])
@@ -509,7 +520,8 @@ class GlobalPlanner:
         self._ahead: dict = {}
         self._build_moves()
         self.stats = {"expansions": 0, "generated": 0, "force_solves": 0,
-                      "motion_edges": 0, "relocation_edges": 0, "pruned": 0}
+                      "motion_edges": 0, "relocation_edges": 0, "pruned": 0,
+                      "annealed_tried": 0, "annealed_ok": 0, "anneal_s": 0.0}
 
     # -- lattice --------------------------------------------------------------------
 
@@ -676,18 +688,25 @@ class GlobalPlanner:
 
     # -- edges ----------------------------------------------------------------------
 
+    def _clear_path(self, a: Pose, b: Pose) -> bool:
+        """The object moving a -> b stays clear of obstacles (touching only at the end)."""
+        m = 4 * max(1, int(self.opt.edge_phases))
+        for s in range(1, m + 1):  # dense object-obstacle check
+            pp = interpolate(a, b, s / m)
+            if not self.object_clear(pp):
+                return False
+            # the object may touch a surface only at the end (placing) or at the start
+            # (lifting): no sliding or rolling on surfaces
+            if s < m and self.touching(pp):
+                return False
+        return True
+
     def motion_edge(self, a: Pose, b: Pose, contacts: tuple) -> list[dict] | None:
         """Phases of the motion a -> b holding ``contacts``, or None if infeasible."""
         m = max(1, int(self.opt.edge_phases))
         out = []
-        for s in range(1, 4 * m + 1):  # dense object-obstacle check
-            pp = interpolate(a, b, s / (4 * m))
-            if not self.object_clear(pp):
-                return None
-            # the object may touch a surface only at the end (placing) or at the start
-            # (lifting): no sliding or rolling on surfaces
-            if s < 4 * m and self.touching(pp):
-                return None
+        if not self._clear_path(a, b):
+            return None
         for j in range(1, m + 1):
             pp = interpolate(a, b, j / m)
             ev = self.evaluate(pp, contacts)
@@ -695,6 +714,65 @@ class GlobalPlanner:
                 return None
             out.append(self._phase(pp, contacts, ev, ["0"] * self.k))
         return out
+
+    def add_candidate(self, p_body: np.ndarray) -> int:
+        """Index of body-frame contact point p (3,) in the candidate set (appended if new)."""
+        d = np.linalg.norm(self.cand - p_body, axis=1)
+        j = int(np.argmin(d))
+        if d[j] < 1e-7:
+            return j
+        self.cand = np.vstack([self.cand, p_body])
+        self.cand_n = np.vstack([self.cand_n, _outward(self.scene, p_body)])
+        return len(self.cand) - 1
+
+    def annealed_edge(self, a: Pose, b: Pose, contacts: tuple) -> tuple | None:
+        """Local plan a -> b from the grasp ``contacts`` with rolling / sliding (annealing,
+        then the exact Clarabel re-check of ``local_plan``): (phases, new contacts) or None.
+        Only in the air (no obstacle contact at either end: no pseudo-agents here)."""
+        import jax
+        import jax.numpy as jnp
+
+        from jaxdex import local_plan
+        from jaxdex.problem import build_problem
+
+        if self.touching(a) or self.touching(b):
+            return None
+        t0 = time.perf_counter()
+        self.stats["annealed_tried"] += 1
+        sc = self.scene
+        agents = tuple(replace(ag, contact=self.cand[c].copy())
+                       for ag, c in zip(sc.agents, contacts, strict=True))
+        ps = sc.planner if self.opt.anneal_phases is None else replace(
+            sc.planner, phases=int(self.opt.anneal_phases))
+        sub = replace(sc, agents=agents, task=replace(sc.task, goal_contacts=None), planner=ps)
+        x64 = bool(jax.config.jax_enable_x64)
+        dtype = jnp.float64 if (self.dim == 2 and x64) else jnp.float32
+        prob = build_problem(sub, dtype=dtype, start=a, goal=b, margin=self.margin)
+        lp = local_plan.plan(sub, chains=int(self.opt.anneal_chains),
+                             steps=int(self.opt.anneal_steps),
+                             seed=self.seed * 1000 + self.stats["annealed_tried"], problem=prob)
+        self.stats["anneal_s"] += time.perf_counter() - t0
+        if not lp.feasible:
+            return None
+        new = tuple(self.add_candidate(b.body(lp.contact_point[-1, i])) for i in range(self.k))
+        if not self.evaluate(b, new).ok:  # the node's own exact check (agents, obstacles)
+            return None
+        phases = []
+        for j in range(1, lp.object_position.shape[0]):
+            pose = Pose(np.asarray(lp.object_position[j], float),
+                        _canon(np.asarray(lp.object_quaternion[j], float)))
+            F = np.asarray(lp.forces[j], float)
+            phases.append({"pose": pose, "modes": [str(m) for m in lp.modes[j - 1]],
+                           "in_contact": np.ones(self.k, bool),
+                           "point": np.asarray(lp.contact_point[j], float),
+                           "normal": np.asarray(lp.normal[j], float),
+                           "center": np.asarray(lp.tip_center[j], float), "forces": F,
+                           "obstacle_contacts": [],
+                           "total": float(np.linalg.norm(F, axis=1).sum()),
+                           "ok": bool(lp.phase_ok[j])})
+        phases[-1]["pose"] = b  # the lattice node (lerp/slerp end equals b up to rounding)
+        self.stats["annealed_ok"] += 1
+        return phases, new
 
     def _phase(self, pose: Pose, contacts: tuple, ev: _Eval, modes: list[str],
                active: np.ndarray | None = None, centers: np.ndarray | None = None) -> dict:
@@ -832,7 +910,7 @@ class GlobalPlanner:
             ws = self.scene.agents[i].workspace
             used = {contacts[j] for j in range(self.k) if j != i}
             cands = []
-            for c in range(len(self.cand)):
+            for c in range(self.n_cand0):
                 if c == contacts[i] or c in used:
                     continue
                 new_center = pose.world(self.cand[c]) + self.radius[i] * (R @ self.cand_n[c])
@@ -928,17 +1006,24 @@ class GlobalPlanner:
             targets = [self._move(pose, mv) for mv in self.moves]
             if 0 < self.metric(pose, self.goal) <= snap:
                 targets.append(self.goal)
+            h0 = self.heuristic(pose)
             for b in targets:
                 if b is None:
                     continue
-                phases = self.motion_edge(pose, b, cs)
+                phases, cb = self.motion_edge(pose, b, cs), cs
+                if (phases is None and self.stats["annealed_tried"] < o.anneal_edges
+                        and self.heuristic(b) < h0 - 1e-9 and self._clear_path(pose, b)):
+                    got = self.annealed_edge(pose, b, cs)  # roll / slide instead of carrying
+                    if got is not None:
+                        phases, cb = got
                 if phases is None:
                     self.stats["pruned"] += 1
                     continue
                 self.stats["motion_edges"] += 1
                 energy = self.Kf * sum(ph["total"] for ph in phases)
                 cost = self.metric(pose, b) + o.w_energy * energy
-                succ.append(((b.key(), cs), b, cost, ("motion", b, cs, phases, {})))
+                kind = "motion" if cb == cs else "annealed"
+                succ.append(((b.key(), cb), b, cost, (kind, b, cb, phases, {})))
             last = -1
             if parent[node] is not None and parent[node][1][0] == "relocation":
                 last = parent[node][1][4]["agent_index"]
@@ -977,8 +1062,16 @@ def plan(scene: Any, *, seed: int = 0, options: GlobalOptions | None = None,
         scene = load_scene(scene)
     opt = replace(options or GlobalOptions(), **overrides)
     t0 = time.perf_counter()
-    gp = GlobalPlanner(scene, opt, seed)
+    # stage 1: carried motion edges only (cheap, numpy); stage 2 (only when stage 1 finds
+    # no plan): the same search with annealed motion edges where carrying fails
+    gp = GlobalPlanner(scene, replace(opt, anneal_edges=0), seed)
     edges, reason = gp.search()
+    stage1 = dict(gp.stats, reason=reason)
+    if edges is None and opt.anneal_edges > 0 and reason.startswith("search space"):
+        left = opt.time_limit_s - (time.perf_counter() - t0)
+        gp = GlobalPlanner(scene, replace(opt, time_limit_s=max(left, 1.0)), seed)
+        edges, reason = gp.search()
+    gp.stats["stage1"] = stage1
     wall = time.perf_counter() - t0
     phases = [gp.phase0]
     subgoals = [{"pose": gp.start, "contacts": tuple(range(gp.k)), "edge": "start",

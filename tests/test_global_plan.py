@@ -196,3 +196,39 @@ def test_needs_global():
     assert G.needs_global(load_scene(SCENES / "relocation_gait.toml"))
     assert not G.needs_global(load_scene(SCENES / "planar_disk_2f.toml"))  # no workspaces
     assert not G.needs_global(load_scene(SCENES / "box_3f_rotate.toml"))  # 50 deg only
+
+
+def test_add_candidate_dedupes():
+    gp = G.GlobalPlanner(load_scene(SCENES / "box_3f_rotate.toml"), G.GlobalOptions())
+    c0 = len(gp.cand)
+    assert gp.add_candidate(gp.cand[5].copy()) == 5 and len(gp.cand) == c0
+    p = np.array([0.03, 0.011, -0.004])  # on the +x face, not on the lattice grid
+    j = gp.add_candidate(p)
+    assert j == c0 and np.allclose(gp.cand_n[j], [1.0, 0.0, 0.0])
+    assert gp.n_cand0 == c0  # relocation landings stay on the lattice set
+
+
+@pytest.mark.slow
+def test_box_3f_rotate_needs_annealed_edges():
+    """Carrying the grasp cannot turn the cube 50 deg (workspaces); with annealed motion
+    edges (rolling / sliding between subgoals) the global plan exists and is valid."""
+    scene = load_scene(SCENES / "box_3f_rotate.toml")
+    off = G.plan(scene, seed=0, anneal_edges=0)
+    assert not off.feasible
+    gplan = G.plan(scene, seed=0)
+    assert gplan.feasible, gplan.reason
+    assert any(s["edge"] == "annealed" for s in gplan.subgoals)
+    d = plan_to_dict(gplan)
+    assert validate(d)["pass"]
+    moving = {m for row in gplan.modes for m in row} - {"0", "release", "place"}
+    assert moving  # some agent rolls or slides
+    # chained edges: every phase starts where the previous one ended (contacts on the body)
+    for j in range(1, len(gplan.times)):
+        R0 = G.quat_matrix(gplan.object_quaternion[j - 1])
+        R1 = G.quat_matrix(gplan.object_quaternion[j])
+        for i in range(len(scene.agents)):
+            held = gplan.in_contact[j - 1, i] and gplan.in_contact[j, i]
+            if held and gplan.modes[j - 1, i] == "0":
+                b0 = (gplan.contact_point[j - 1, i] - gplan.object_position[j - 1]) @ R0
+                b1 = (gplan.contact_point[j, i] - gplan.object_position[j]) @ R1
+                assert np.linalg.norm(b0 - b1) < 1e-4
