@@ -6,7 +6,9 @@
         --no-ablations --stem global_plan.table10   # the acceptance count for the table
 
 Every run is ``jaxdex.global_plan.plan(scene, seed=s)`` (A*, relocation, pseudo-agents,
-default options, 600 s limit); "valid" = ``jaxdex.validate`` passes on the plan.json dict.
+annealed motion edges when carried ones find no plan, default options, 600 s limit);
+"valid" = ``jaxdex.validate`` passes on the plan.json dict. box_3f_rotate needs annealed
+edges (rolling / sliding); its ablation "carried_only" (anneal_edges = 0) must fail.
 Ablations (one seed each): relocation off on relocation_gait, obstacles ignored as contacts
 on table_pseudo_agent and planar_wall; both must be reported unsolvable. Writes
 benchmarks/results/global_plan.csv (one row per run) and global_plan.md (summary).
@@ -26,13 +28,19 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
-FULL_SEEDS = {"relocation_gait": 10, "planar_wall": 10, "table_pseudo_agent": 3}
-ABLATIONS = [("relocation_gait", "no_relocation", {"relocation": False}),
-             ("table_pseudo_agent", "no_pseudo_agents", {"obstacles_as_contacts": False}),
-             ("planar_wall", "no_pseudo_agents", {"obstacles_as_contacts": False})]
+FULL_SEEDS = {"relocation_gait": 10, "planar_wall": 10, "table_pseudo_agent": 3,
+              "box_3f_rotate": 2}
+# ablations with carried edges only (anneal_edges=0): with annealed edges each would spend
+# its anneal_edges budget of local plans before reporting unsolvable (minutes on 2 cores)
+ABLATIONS = [("relocation_gait", "no_relocation", {"relocation": False, "anneal_edges": 0}),
+             ("table_pseudo_agent", "no_pseudo_agents",
+              {"obstacles_as_contacts": False, "anneal_edges": 0}),
+             ("planar_wall", "no_pseudo_agents", {"obstacles_as_contacts": False,
+                                                  "anneal_edges": 0}),
+             ("box_3f_rotate", "carried_only", {"anneal_edges": 0})]
 FIELDS = ["scene", "variant", "seed", "solved", "valid", "wall_s", "expansions",
           "force_solves", "relocations", "relocations_on_obstacle", "phases",
-          "motion_length", "reason"]
+          "motion_length", "annealed_tried", "annealed_edges", "anneal_s", "reason"]
 
 
 def run_one(scene_name: str, variant: str, seed: int, overrides: dict) -> dict:
@@ -52,7 +60,9 @@ def run_one(scene_name: str, variant: str, seed: int, overrides: dict) -> dict:
         "force_solves": gp.stats["force_solves"], "relocations": len(gp.relocations),
         "relocations_on_obstacle": sum(bool(r["supported_by"]) for r in gp.relocations),
         "phases": len(gp.times), "motion_length": round(gp.terms["motion_length"], 5),
-        "reason": gp.reason,
+        "annealed_tried": gp.stats["annealed_tried"],
+        "annealed_edges": sum(s["edge"] == "annealed" for s in gp.subgoals),
+        "anneal_s": round(gp.stats["anneal_s"], 2), "reason": gp.reason,
     }
 
 
@@ -66,7 +76,8 @@ def main() -> int:
     args = ap.parse_args()
     seeds = dict(FULL_SEEDS)
     if args.quick:
-        seeds = {"relocation_gait": 1, "planar_wall": 1, "table_pseudo_agent": 0}
+        seeds = {"relocation_gait": 1, "planar_wall": 1, "table_pseudo_agent": 0,
+                 "box_3f_rotate": 1}
     if args.seeds is not None:
         seeds = {k: args.seeds for k in seeds}
     if args.scenes:
@@ -90,14 +101,15 @@ def main() -> int:
         w.writerows(rows)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     lines = [
-        "# Global planner (A*, relocation, pseudo-agents)", "",
+        "# Global planner (A*, relocation, pseudo-agents, annealed motion edges)", "",
         f"Date {datetime.now(UTC):%Y-%m-%d %H:%M} UTC; {platform.processor() or 'cpu'}, "
         f"{os.cpu_count()} cores, load average {load:.1f} at the end "
         "(a SHARED machine while other engineers worked: times are noisy upper bounds).",
         f"Command: `.venv/bin/python benchmarks/global_plan.py{' --quick' if args.quick else ''}`"
         ". Solved = a plan reaching the goal; valid = `jaxdex.validate` passes on plan.json.",
         "", "| scene | variant | runs | solved | valid | median s | max s | median expansions "
-        "| median relocations (on obstacle) |", "|---|---|---|---|---|---|---|---|---|"]
+        "| median relocations (on obstacle) | median annealed edges (tried) | median anneal s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|"]
     keys = sorted({(r["scene"], r["variant"]) for r in rows}, key=lambda k: (k[1] != "full", k))
     for sc, var in keys:
         rr = [r for r in rows if r["scene"] == sc and r["variant"] == var]
@@ -107,7 +119,10 @@ def main() -> int:
             f"{sum(r['valid'] for r in rr)} | {np.median(t):.1f} | {t.max():.1f} | "
             f"{np.median([r['expansions'] for r in rr]):.0f} | "
             f"{np.median([r['relocations'] for r in rr]):.0f} "
-            f"({np.median([r['relocations_on_obstacle'] for r in rr]):.0f}) |")
+            f"({np.median([r['relocations_on_obstacle'] for r in rr]):.0f}) | "
+            f"{np.median([r['annealed_edges'] for r in rr]):.0f} "
+            f"({np.median([r['annealed_tried'] for r in rr]):.0f}) | "
+            f"{np.median([r['anneal_s'] for r in rr]):.1f} |")
     lines += ["", "Ablations must be unsolvable (solved = 0): "
               + "; ".join(f"{r['scene']}/{r['variant']}: {r['reason'] or 'SOLVED'}"
                           for r in rows if r["variant"] != "full"), ""]

@@ -98,6 +98,8 @@ def register(subparsers: Any) -> None:
                    help="global planner: obstacles are not contacts (ablation)")
     p.add_argument("--time-limit", type=positive_float, default=None, metavar="S",
                    help="global planner: search time limit in seconds (default 600)")
+    p.add_argument("--anneal-edges", type=int, default=None, metavar="N",
+                   help="global planner: most annealed (rolling/sliding) motion edges (default 6)")
     p.set_defaults(func=run)
 
 

@@ -1173,6 +1173,8 @@ def run_command(args: Any, scene: Any, scene_path: Path, out: Path, t_start: flo
         overrides["relocation"] = False
     if getattr(args, "no_pseudo_agents", False):
         overrides["obstacles_as_contacts"] = False
+    if getattr(args, "anneal_edges", None) is not None:
+        overrides["anneal_edges"] = int(args.anneal_edges)
     if getattr(args, "time_limit", None):
         overrides["time_limit_s"] = float(args.time_limit)
     out.mkdir(parents=True, exist_ok=True)

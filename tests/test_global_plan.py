@@ -143,7 +143,7 @@ def _check_plan(gplan, obstacle: str | None):
 def test_planar_wall_uses_the_wall():
     scene = load_scene(SCENES / "planar_wall.toml")
     _check_plan(G.plan(scene, seed=0), "wall")
-    off = G.plan(scene, seed=0, obstacles_as_contacts=False)
+    off = G.plan(scene, seed=0, obstacles_as_contacts=False, anneal_edges=0)
     assert not off.feasible and "exhausted" in off.reason
 
 
@@ -152,7 +152,7 @@ def test_relocation_gait_and_ablation():
     gplan = G.plan(scene, seed=0)
     _check_plan(gplan, None)
     assert all(r["supported_by"] == [] for r in gplan.relocations)  # in the air
-    off = G.plan(scene, seed=0, relocation=False)
+    off = G.plan(scene, seed=0, relocation=False, anneal_edges=0)
     assert not off.feasible
 
 
@@ -160,7 +160,7 @@ def test_relocation_gait_and_ablation():
 def test_table_pseudo_agent_and_ablation():
     scene = load_scene(SCENES / "table_pseudo_agent.toml")
     _check_plan(G.plan(scene, seed=0), "table")
-    off = G.plan(scene, seed=0, obstacles_as_contacts=False)
+    off = G.plan(scene, seed=0, obstacles_as_contacts=False, anneal_edges=0)
     assert not off.feasible
 
 
@@ -186,7 +186,8 @@ def test_cli_global_plan(tmp_path):
     assert np.all(np.diff(tr["t"]) > 0) and summary["duration"] > 0
     r = subprocess.run([sys.executable, "-m", "jaxdex.cli", "plan",
                         str(SCENES / "planar_wall.toml"), "--planner", "global",
-                        "--no-pseudo-agents", "--out", str(tmp_path / "off"), "--no-plots",
+                        "--no-pseudo-agents", "--anneal-edges", "0", "--out",
+                        str(tmp_path / "off"), "--no-plots",
                         "--quiet"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and "unsolvable" in r.stdout
     assert not json.loads((tmp_path / "off" / "summary.json").read_text())["feasible"]
