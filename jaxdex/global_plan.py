@@ -16,6 +16,13 @@ agent, an index into a candidate set of body-frame contact points on the object 
   obstacles (and not touching them before the last phase), and an exact Clarabel SOC force
   solve (:func:`solve_soc`, the problem of ``jaxdex.force.solve_exact(cone="soc")`` with a
   vectorised set-up) of the agents plus the pseudo-agents finds equilibrium;
+- annealed motion (second search stage, only when the search with carried edges finds
+  no plan): where carrying the grasp along a lattice move toward the goal fails, the
+  edge is the local plan of :mod:`jaxdex.local_plan` (annealing over V with rolling and
+  sliding, ``anneal_phases`` phases, then the exact Clarabel re-check of every phase) from
+  the node's contacts (agents' ``contact`` set in a scene copy); its final contacts join
+  the candidate set, so the next edge starts where this one ended. All annealed edges
+  share one compiled kernel (same static sizes); at most ``anneal_edges`` per search;
 - relocation: agent i releases; the other agents plus the pseudo-agents (object corners or
   support points touching a plane obstacle, with the obstacle's mu) must hold the object
   (exact solve); the fingertip retreats along its normal, travels around the object on a
@@ -35,7 +42,8 @@ on the pruned graph (exhaustion on the pruned graph is reported as unsolvable).
 
 The result (:class:`GlobalPlan`) carries the per-phase arrays of a local ``Plan`` plus
 ``obstacle_contacts``, ``subgoals`` and ``relocations``, so :func:`jaxdex.planjson
-.plan_to_dict` writes it in the same plan.json format (modes "0", "release", "place";
+.plan_to_dict` writes it in the same plan.json format (modes "0", "release", "place" and
+the rolling / sliding symbols of annealed edges;
 ``in_contact`` False and null contact point/normal for a released agent).
 
 Shapes: points/normals (k, 3) world or body; poses: position (3,), quaternion (4,) [w,x,y,z].
