@@ -107,31 +107,48 @@ def _wrench(problem: Problem, q: np.ndarray, p: np.ndarray) -> tuple[np.ndarray,
 def exact_phases(problem: Problem, bd: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:
     """Exact (Clarabel) force solve of every phase 0..n of one breakdown.
 
-    Returns (feasible (n+1,) bool, forces (n+1, k, 3), total (n+1,), status tuple).
+    Rolling/resting contacts use mu * mu_margin (the energy's friction margin: the
+    returned forces lie strictly inside the true cones), sliding ones mu; released agents
+    carry no force; pseudo-agent (obstacle) contacts take part with their own mu.
+    Returns (feasible (n+1,) bool, forces (n+1, k, 3) of the agents, total (n+1,), status
+    tuple); with pseudo-agents the bd gains "pseudo_forces_exact" (n+1, Q, 3).
     """
     from jaxdex.force import solve_exact
 
     a = problem.arrays
-    mu = np.asarray([float(ag.mu) for ag in problem.scene.agents])  # the scene's, no margin
+    k, q = problem.static.k, problem.static.n_pseudo
+    mu = np.asarray(a.mu, np.float64)
+    margin = float(a.mu_margin)
     f_min = np.asarray(a.f_min, np.float64)
-    feas, forces, total, status = [], [], [], []
+    active = np.asarray(a.active) > 0
+    feas, forces, total, status, pforces = [], [], [], [], []
     for j in range(problem.static.n + 1):
         w, com = _wrench(problem, np.asarray(a.obj_quat)[j], np.asarray(a.obj_pos)[j])
         slip = np.asarray(bd["slip"][j], np.float64)
+        mu_j = mu * np.where(np.any(slip != 0, axis=1), 1.0, margin)
+        pts, nrm = np.asarray(bd["point"][j], np.float64), np.asarray(bd["normal"][j])
+        act = active[j]
+        fm = f_min
+        if q:
+            on = np.asarray(a.pseudo_on)[j] > 0
+            pts = np.concatenate([pts, np.asarray(a.pseudo_point)[j]])
+            nrm = np.concatenate([nrm, np.asarray(a.pseudo_normal)[j]])
+            mu_j = np.concatenate([mu_j, np.asarray(a.pseudo_mu, np.float64)])
+            slip = np.concatenate([slip, np.asarray(a.pseudo_slip)[j]])
+            act = np.concatenate([act, on])
+            fm = np.concatenate([f_min, np.zeros(q)])
         r = solve_exact(
-            np.asarray(bd["point"][j], np.float64),
-            np.asarray(bd["normal"][j], np.float64),
-            mu,
-            w,
-            com=com,
-            cone="soc",
-            f_min=f_min,
-            slip=slip if np.any(slip) else None,
+            pts, np.asarray(nrm, np.float64), mu_j, w, com=com, cone="soc", f_min=fm,
+            slip=slip if np.any(slip) else None, active=act,
         )
         feas.append(bool(r.feasible))
-        forces.append(np.asarray(r.forces, np.float64))
-        total.append(float(r.total))
+        fr = np.asarray(r.forces, np.float64)
+        forces.append(fr[:k])
+        pforces.append(fr[k:])
+        total.append(float(np.linalg.norm(fr[:k], axis=1).sum()))
         status.append(str(r.status))
+    if q:
+        bd["pseudo_forces_exact"] = np.stack(pforces)
     return np.asarray(feas), np.stack(forces), np.asarray(total), tuple(status)
 
 

@@ -10,7 +10,8 @@ Layout (keys of DESIGN.md section 5, plus the extras marked +)::
      "obstacles": [{"name", "shape": "plane"|"box", "mu", plane: "point", "normal";
                     box: "position", "quaternion", "half_extents"}],
      "agents": [{"name", "radius", "mu", "f_min", "robot": str | null,
-                 "workspace": null | {"shape": "sphere"|"box", "center", "radius" |
+                 "workspace": null | {"shape": "sphere"|"box"|"shell", "center",
+                                      "radius" (+ "inner_radius" for a shell) |
                                       "half_extents" (axis-aligned)}}] (+),
      "goal": {"position": [...], "quaternion": [w, x, y, z]},        # when the task has one
      "goal_contacts": [[x, y, z], ...] (+, body frame, when the task has them),
@@ -163,6 +164,9 @@ def scene_dict(scene: Any) -> dict:
             wsd = {"shape": str(ws.shape), "center": _vec(ws.center)}
             if ws.shape == "sphere":
                 wsd["radius"] = float(ws.radius)
+            elif ws.shape == "shell":
+                wsd["radius"] = float(ws.radius)
+                wsd["inner_radius"] = float(_get(ws, "inner_radius", 0.0) or 0.0)
             else:
                 wsd["half_extents"] = _vec(ws.half_extents)
         agents.append({"name": str(ag.name), "radius": float(ag.radius), "mu": float(ag.mu),

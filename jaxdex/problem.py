@@ -38,6 +38,9 @@ import numpy as np
 from jaxdex.kernels import montana, surfaces
 from jaxdex.kernels.force import RelaxedParams, default_params
 
+MU_MARGIN = 0.9
+"""Default friction margin: rolling/resting contacts are planned with 0.9 mu."""
+
 
 class Weights(NamedTuple):
     """Energy weights (thesis eq. 2 plus DESIGN.md 2.5 extras); scalars."""
@@ -94,6 +97,7 @@ class ProblemArrays(NamedTuple):
     weights: Weights
     margin: Any  # () agent-agent clearance (m)
     goal_tol: Any  # () per-agent goal-contact distance counted as reached (m)
+    mu_margin: Any  # () friction margin of rolling/resting contacts (1 = none)
     force_params: RelaxedParams
 
 
@@ -179,8 +183,8 @@ def build_problem(
     *,
     dtype: Any = jnp.float32,
     cone: str = "soc",
-    cold_iters: int = 60,
-    warm_iters: int = 15,
+    cold_iters: int = 20,
+    warm_iters: int = 8,
     margin: float | None = None,
     goal_tol: float | None = None,
     weights: dict[str, float] | None = None,
@@ -188,7 +192,7 @@ def build_problem(
     substeps: int | None = None,
     start: Any = None,
     goal: Any = None,
-    mu_margin: float = 1.0,
+    mu_margin: float = MU_MARGIN,
 ) -> Problem:
     """Compile a Scene for the energy kernels (see module docstring).
 
@@ -198,9 +202,10 @@ def build_problem(
     scene's RK4 substeps per phase (ignored on flat faces, where the motion is exact).
     ``start`` / ``goal`` (Pose-like) override the task's object path (a local plan between
     two subgoals of the global planner; same static part, so compiled kernels are shared).
-    ``mu_margin`` in (0, 1] scales the agents' friction coefficients used by the energy
-    (planning with a friction margin keeps planned forces off the cone edge; the exact
-    check uses the scene's mu).
+    ``mu_margin`` in (0, 1] scales the friction coefficients of the agents' rolling and
+    resting contacts in the force solves (planning with a friction margin keeps planned
+    forces strictly inside the true cones, so they survive the physics check); sliding
+    contacts keep the scene's mu (kinetic friction is what it is).
     """
     dim = int(scene.dim)
     ps = scene.planner
@@ -293,7 +298,8 @@ def build_problem(
         twists=twists,
         sliding=sliding.astype(np.float64),
         radius=radii,
-        mu=float(mu_margin) * np.asarray([float(a.mu) for a in scene.agents]),
+        mu=np.asarray([float(a.mu) for a in scene.agents]),
+        mu_margin=float(mu_margin),
         f_min=np.asarray([float(a.f_min) for a in scene.agents]),
         com=np.asarray(scene.object.com, np.float64),
         mass=float(scene.object.mass),

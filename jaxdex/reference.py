@@ -76,6 +76,7 @@ class ReferenceEnergy:
         self.arr = a
         f = lambda x: np.asarray(x, np.float64)  # noqa: E731
         self.radius, self.mu, self.f_min = f(a.radius), f(a.mu), f(a.f_min)
+        self.mu_margin = float(a.mu_margin)  # rolling/resting contacts: mu * margin
         self.pos, self.quat = f(a.obj_pos), f(a.obj_quat)
         self.Rs = np.stack([_quat_mat(q) for q in self.quat])
         self.com_w = self.pos + np.einsum("jab,b->ja", self.Rs, f(a.com))
@@ -146,8 +147,9 @@ class ReferenceEnergy:
             ws += int(out > 0)
             ws_x += out / self.radius[a]
         sl = slip if np.any(slip) else None
+        mu = self.mu * np.where(np.any(slip != 0, axis=1), 1.0, self.mu_margin)
         r = solve_exact(
-            point, normal, self.mu, self.wrench, com=self.com_w[j], cone="soc",
+            point, normal, mu, self.wrench, com=self.com_w[j], cone="soc",
             f_min=self.f_min, slip=sl,
         )
         return (pair, obst, chart, ws, bool(r.feasible), float(r.total), np.asarray(r.forces),

@@ -516,10 +516,14 @@ def _cone(chk: Any, f: np.ndarray, n: np.ndarray, mu: float, f_min: float, at: s
 
 
 def _workspace_excess(ws: Mapping, c: np.ndarray) -> float:
-    """How far (m) a point lies outside a sphere or axis-aligned box workspace."""
+    """How far (m) a point lies outside a sphere, spherical shell or axis-aligned box
+    workspace (negative inside a sphere or shell)."""
     d = c - np.asarray(ws["center"], dtype=float)
     if ws["shape"] == "sphere":
         return float(np.linalg.norm(d) - float(ws["radius"]))
+    if ws["shape"] == "shell":
+        r = float(np.linalg.norm(d))
+        return max(float(ws.get("inner_radius", 0.0)) - r, r - float(ws["radius"]))
     q = np.abs(d) - np.asarray(ws["half_extents"], dtype=float)
     return float(np.linalg.norm(np.maximum(q, 0.0)))
 

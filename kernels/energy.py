@@ -85,9 +85,16 @@ def _tip(arr: Any, a: Array) -> Any:
     return jax.tree.map(lambda p: p[a], arr.tips)
 
 
+def _safe_norm(x: Array) -> Array:
+    """Euclidean norm over the last axis with a zero (not NaN) gradient at x = 0."""
+    sq = jnp.sum(x * x, axis=-1)
+    pos = sq > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+
+
 def _box_sdf(p: Array, h: Array) -> Array:
     q = jnp.abs(p) - h
-    return jnp.linalg.norm(jnp.maximum(q, 0.0), axis=-1) + jnp.minimum(jnp.max(q, axis=-1), 0.0)
+    return _safe_norm(jnp.maximum(q, 0.0)) + jnp.minimum(jnp.max(q, axis=-1), 0.0)
 
 
 class AgentData(NamedTuple):
@@ -147,8 +154,9 @@ def _slip_world(static: Any, frame: Array, twist: Array, R: Array) -> Array:
     else:
         body = frame[:, 0] * twist[0]
     s = -(R @ body)
-    ns = jnp.linalg.norm(s)
-    return jnp.where(ns > 0, s / jnp.where(ns > 0, ns, 1.0), 0.0)
+    sq = jnp.sum(s * s)
+    pos = sq > 0
+    return jnp.where(pos, s * jax.lax.rsqrt(jnp.where(pos, sq, 1.0)), 0.0)  # NaN-free grad
 
 
 def _rollout(static: Any, arr: Any, a: Array, tw: Array, with_rotation: bool) -> Any:
@@ -187,9 +195,9 @@ def agent_data(
     # workspace violation distance (sphere, box, shell)
     kind = arr.ws_kind[a]
     dc = c - arr.ws_center[a]
-    dist = jnp.linalg.norm(dc, axis=-1)
+    dist = _safe_norm(dc)
     d_sphere = jnp.maximum(dist - arr.ws_radius[a], 0.0)
-    d_box = jnp.linalg.norm(jnp.maximum(jnp.abs(dc) - arr.ws_half[a], 0.0), axis=-1)
+    d_box = _safe_norm(jnp.maximum(jnp.abs(dc) - arr.ws_half[a], 0.0))
     d_shell = d_sphere + jnp.maximum(arr.ws_rmin[a] - dist, 0.0)
     ws = jnp.where(kind == 1, d_sphere, jnp.where(kind == 2, d_box,
                                                  jnp.where(kind == 3, d_shell, 0.0)))
@@ -276,9 +284,11 @@ def force_inputs(
     com = obj_pos + jnp.einsum("jab,b->ja", Rs, arr.com)
     wf = arr.mass * arr.gravity + arr.ext_wrench[:3]
     wrench = jnp.broadcast_to(jnp.concatenate([wf, arr.ext_wrench[3:]]), (m, 6))
+    sliding = jnp.any(slip != 0, axis=-1)  # (m, k)
+    mu = arr.mu * jnp.where(sliding, 1.0, arr.mu_margin)
     if static.n_pseudo == 0:
         return dict(
-            points=point, normals=normal, mu=jnp.broadcast_to(arr.mu, (m, k)),
+            points=point, normals=normal, mu=mu,
             wrench=wrench, com=com, f_min=jnp.broadcast_to(arr.f_min, (m, k)), slip=slip,
             active=arr.active[sel] > 0,
         )
@@ -286,7 +296,7 @@ def force_inputs(
     return dict(
         points=jnp.concatenate([point, arr.pseudo_point[sel]], axis=1),
         normals=jnp.concatenate([normal, arr.pseudo_normal[sel]], axis=1),
-        mu=jnp.concatenate([jnp.broadcast_to(arr.mu, (m, k)),
+        mu=jnp.concatenate([mu,
                             jnp.broadcast_to(arr.pseudo_mu, (m, q))], axis=1),
         wrench=wrench,
         com=com,
@@ -379,7 +389,7 @@ def goal_distance(static: Any, arr: Any, cache: EnergyCache) -> Array:
     """(k,) body-frame distance of each final contact to its goal contact."""
     R = quat_to_mat(arr.obj_quat[-1])
     p_body = (cache.point[-1] - arr.obj_pos[-1]) @ R
-    return jnp.linalg.norm(p_body - arr.goal_contacts, axis=-1) * arr.has_goal
+    return _safe_norm(p_body - arr.goal_contacts) * arr.has_goal
 
 
 def terms_from(static: Any, arr: Any, V: Array, cache: EnergyCache, fres: Any) -> Terms:

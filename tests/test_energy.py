@@ -119,7 +119,8 @@ def test_side_grasp_holds_and_force_sum_matches_clarabel():
     pts = np.array([[HX, 0.1, 0.0], [-HX, 0.1, 0.0]])
     nrm = np.array([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
     w = np.array([0.0, -9.81 * MASS, 0.0, 0.0, 0.0, 0.0])
-    r = solve_exact(pts, nrm, 0.8, w, com=np.array([0.0, 0.1, 0.0]), cone="soc", f_min=0.1)
+    mu = 0.8 * float(pr.arrays.mu_margin)  # resting contacts are planned with the margin
+    r = solve_exact(pts, nrm, mu, w, com=np.array([0.0, 0.1, 0.0]), cone="soc", f_min=0.1)
     assert r.feasible
     np.testing.assert_allclose(bd["force"], r.total, rtol=0.02)
     E, terms = jax.jit(lambda a, V: ken.energy(pr.static, a, V))(pr.arrays, jnp.asarray(V))

@@ -144,6 +144,22 @@ def test_workspace(good):
     assert rep["phase_pass"][0] is True
 
 
+def test_shell_workspace(good):
+    """A shell (robot reach) workspace: outside its outer or inside its inner radius fails."""
+    d = copy.deepcopy(good)
+    c0 = np.asarray(d["phases"][0]["agents"][0]["fingertip_center"])
+    base = (c0 - [0.5, 0.0, 0.0]).tolist()  # the tip starts 0.5 m from the shell centre
+    d["agents"][0]["workspace"] = {"shape": "shell", "center": base, "radius": 0.6,
+                                   "inner_radius": 0.3}
+    assert validate.validate(d)["pass"]
+    d["agents"][0]["workspace"]["inner_radius"] = 0.52
+    rep = validate.validate(d)
+    assert failed(rep) == {"workspace"}
+    dist = [np.linalg.norm(np.asarray(ph["agents"][0]["fingertip_center"]) - base)
+            for ph in d["phases"]]
+    assert rep["checks"]["workspace"]["worst"] == pytest.approx(0.52 - min(dist), abs=1e-12)
+
+
 def test_released_agent_with_force(good):
     d = copy.deepcopy(good)
     d["phases"][1]["agents"][0]["in_contact"] = False
