@@ -29,16 +29,11 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest tests -m slow --durations=25
 
-# Reduced budget (128 chains x 300 steps, ~2 min on 2 cores) until the planner reaches its
-# throughput target; the full default is `jaxdex plan configs/scenes/box_3f_rotate.toml`.
+# 256 chains x 600 steps: feasible on box_3f_rotate in about 2 minutes on 2 cores (the
+# full default, 1024 x 1000, is `jaxdex plan configs/scenes/box_3f_rotate.toml`).
 demo: $(STAMP)
-	$(BIN)/jaxdex plan configs/scenes/box_3f_rotate.toml --chains 128 --steps 300 --chunk 50 \
+	$(BIN)/jaxdex plan configs/scenes/box_3f_rotate.toml --chains 256 --steps 600 --chunk 50 \
 		--out runs/demo --force
-
-# Regenerate every paper figure of paper_figs/ (thesis figures and statistical plots).
-.PHONY: figs
-figs: $(STAMP)
-	$(BIN)/jaxdex figs
 
 clean:
 	rm -rf $(VENV) build *.egg-info
