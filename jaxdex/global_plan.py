@@ -760,6 +760,8 @@ class GlobalPlanner:
                              steps=int(self.opt.anneal_steps),
                              seed=self.seed * 1000 + self.stats["annealed_tried"], problem=prob)
         self.stats["anneal_s"] += time.perf_counter() - t0
+        self.stats["anneal_compile_s"] = self.stats.get("anneal_compile_s", 0.0) + float(
+            lp.stats.get("compile_s", 0.0))
         if not lp.feasible:
             return None
         new = tuple(self.add_candidate(b.body(lp.contact_point[-1, i])) for i in range(self.k))
