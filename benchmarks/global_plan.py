@@ -2,6 +2,8 @@
 
     .venv/bin/python benchmarks/global_plan.py           # gait and wall 10 seeds, table 3
     .venv/bin/python benchmarks/global_plan.py --quick   # 1 seed of gait and wall, ablations
+    .venv/bin/python benchmarks/global_plan.py --seeds 2 --scenes box_3f_rotate,sphere_3f_roll \
+        --stem global_plan.annealed   # the scenes that need annealed (rolling) edges
     .venv/bin/python benchmarks/global_plan.py --seeds 10 --scenes table_pseudo_agent \
         --no-ablations --stem global_plan.table10   # the acceptance count for the table
 
@@ -29,7 +31,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 FULL_SEEDS = {"relocation_gait": 10, "planar_wall": 10, "table_pseudo_agent": 3,
-              "box_3f_rotate": 2}
+              "box_3f_rotate": 1, "sphere_3f_roll": 1}
 # ablations with carried edges only (anneal_edges=0): with annealed edges each would spend
 # its anneal_edges budget of local plans before reporting unsolvable (minutes on 2 cores)
 ABLATIONS = [("relocation_gait", "no_relocation", {"relocation": False, "anneal_edges": 0}),
@@ -77,7 +79,7 @@ def main() -> int:
     seeds = dict(FULL_SEEDS)
     if args.quick:
         seeds = {"relocation_gait": 1, "planar_wall": 1, "table_pseudo_agent": 0,
-                 "box_3f_rotate": 1}
+                 "box_3f_rotate": 0, "sphere_3f_roll": 0}
     if args.seeds is not None:
         seeds = {k: args.seeds for k in seeds}
     if args.scenes:
