@@ -343,7 +343,6 @@ def plan(
             "weights": {k: float(v) for k, v in arr.weights._asdict().items()},
         },
     }
-    n = st.n
     return Plan(
         scene=scene,
         seed=int(seed),
@@ -358,7 +357,7 @@ def plan(
         normal=np.asarray(bd["normal"], np.float64),
         tip_center=np.asarray(bd["tip_center"], np.float64),
         tip_quaternion=np.asarray(bd["tip_quat"], np.float64),
-        in_contact=np.ones((n + 1, st.k), bool),
+        in_contact=np.asarray(arr.active) > 0,
         forces=forces,
         phase_ok=phase_ok,
         terms=terms,

@@ -207,10 +207,9 @@ def _prox(v, mu, fmin, tau, slide, d, active, planar, eps2):
     return jnp.where(active[None], z, 0.0)
 
 
-def _prepare(points, normals, mu, wrench, com, f_min, slip, active, reg, planar):
-    """Validate, build local frames, normalised G and the affine projection. Batch last."""
-    dt = points.dtype
-    finite = (
+def _all_finite(points, normals, mu, wrench, com, f_min, slip):
+    """(...,) True where every input of a problem is finite."""
+    return (
         jnp.all(jnp.isfinite(points), axis=(-1, -2))
         & jnp.all(jnp.isfinite(normals), axis=(-1, -2))
         & jnp.all(jnp.isfinite(mu), axis=-1)
@@ -219,6 +218,12 @@ def _prepare(points, normals, mu, wrench, com, f_min, slip, active, reg, planar)
         & jnp.all(jnp.isfinite(f_min), axis=-1)
         & jnp.all(jnp.isfinite(slip), axis=(-1, -2))
     )
+
+
+def _prepare(points, normals, mu, wrench, com, f_min, slip, active, reg, planar):
+    """Validate, build local frames, normalised G and the affine projection. Batch last."""
+    dt = points.dtype
+    finite = _all_finite(points, normals, mu, wrench, com, f_min, slip)
     clean = lambda x: jnp.where(jnp.isfinite(x), x, 0.0)  # noqa: E731
     points, normals, mu, wrench, com, f_min, slip = map(
         clean, (points, normals, mu, wrench, com, f_min, slip)
@@ -509,15 +514,7 @@ def _setup(points, normals, mu, wrench, com, f_min, slip, active, planar):
     """
     dt = points.dtype
     act = active > 0.5
-    finite = (
-        jnp.all(jnp.isfinite(points), axis=(-1, -2))
-        & jnp.all(jnp.isfinite(normals), axis=(-1, -2))
-        & jnp.all(jnp.isfinite(mu), axis=-1)
-        & jnp.all(jnp.isfinite(wrench), axis=-1)
-        & jnp.all(jnp.isfinite(com), axis=-1)
-        & jnp.all(jnp.isfinite(f_min), axis=-1)
-        & jnp.all(jnp.isfinite(slip), axis=(-1, -2))
-    )
+    finite = _all_finite(points, normals, mu, wrench, com, f_min, slip)
 
     def clean(x):
         return jnp.where(jnp.isfinite(x), x, 0.0)
