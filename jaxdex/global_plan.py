@@ -61,6 +61,7 @@ from typing import Any
 import numpy as np
 
 from jaxdex.kernels import shapes
+from jaxdex.scene import quat_to_matrix as quat_matrix
 
 POSE_DECIMALS = 7  # node keys: positions rounded to 0.1 um, quaternions to 1e-7
 TOUCH_TOL = 1e-6  # m: an object feature point this close to a plane touches it
@@ -86,16 +87,6 @@ def quat_axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
     a = np.asarray(axis, float)
     a = a / np.linalg.norm(a)
     return np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * a])
-
-
-def quat_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) of a quaternion [w, x, y, z]."""
-    w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def quat_angle(a: np.ndarray, b: np.ndarray) -> float:

@@ -279,8 +279,8 @@ class Scene:
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) of a unit quaternion [w, x, y, z]."""
-    w, x, y, z = np.asarray(q, float)
+    """Rotation matrix (3, 3) of a quaternion [w, x, y, z] (normalised first)."""
+    w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],

@@ -19,6 +19,7 @@ import numpy as np
 
 from jaxdex.errors import user_error
 from jaxdex.robots.robot import AGENT_CHAINS, chain_limits, chain_points, sample_joints
+from jaxdex.scene import quat_to_matrix
 
 if TYPE_CHECKING:
     from jaxdex.scene import WorkspaceSpec
@@ -195,15 +196,6 @@ def tip_radius(chain: str) -> float:
     return dh.FINGERTIP_RADIUS if chain.startswith("puma_hand/") else dh.PUMA_TOOL_RADIUS
 
 
-def _quat_matrix(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = np.asarray(q, float) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 def chain_shell(
     chain: str,
     *,
@@ -225,7 +217,7 @@ def chain_shell(
         p = np.asarray(DEFAULT_PALM_POSITION if palm_position is None else palm_position, float)
         q = np.asarray(DEFAULT_PALM_QUATERNION if palm_quaternion is None else palm_quaternion,
                        float)
-        center = _quat_matrix(q) @ c_palm[0] + p
+        center = quat_to_matrix(q) @ c_palm[0] + p
         lo, hi = SHELL_RADII["finger"]
     else:
         _, c = chain_points(chain, np.zeros((1, 6)))
@@ -267,7 +259,7 @@ def _finger_frames(palm_position: np.ndarray, palm_quaternion: np.ndarray) -> np
     from jaxdex.robots import dh
 
     T = np.eye(4)
-    T[:3, :3] = _quat_matrix(palm_quaternion)
+    T[:3, :3] = quat_to_matrix(palm_quaternion)
     T[:3, 3] = palm_position
     return np.stack([T @ dh.finger_base(k) for k in range(3)])
 
