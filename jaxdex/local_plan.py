@@ -152,6 +152,18 @@ def exact_phases(problem: Problem, bd: dict[str, np.ndarray]) -> tuple[np.ndarra
     return np.asarray(feas), np.stack(forces), np.asarray(total), tuple(status)
 
 
+def geometry_fields(arr: Any, bd: dict[str, Any]) -> dict[str, np.ndarray]:
+    """The Plan fields that come from the problem's object path and a breakdown: times,
+    object pose, contacts, fingertip poses, in_contact, relaxed forces (numpy float64)."""
+    f = lambda x: np.asarray(x, np.float64)  # noqa: E731
+    return dict(
+        times=f(arr.times), object_position=f(arr.obj_pos), object_quaternion=f(arr.obj_quat),
+        contact_point=f(bd["point"]), normal=f(bd["normal"]), tip_center=f(bd["tip_center"]),
+        tip_quaternion=f(bd["tip_quat"]), in_contact=np.asarray(arr.active) > 0,
+        relaxed_forces=f(bd["forces"]),
+    )
+
+
 def _traces(stats: Any) -> dict[str, np.ndarray]:
     if stats is None:
         return {k: np.zeros(0) for k in
@@ -350,21 +362,13 @@ def plan(
         energy=float(cands[ci][0]),
         V=V,
         modes=symbols[V],
-        times=np.asarray(arr.times, np.float64),
-        object_position=np.asarray(arr.obj_pos, np.float64),
-        object_quaternion=np.asarray(arr.obj_quat, np.float64),
-        contact_point=np.asarray(bd["point"], np.float64),
-        normal=np.asarray(bd["normal"], np.float64),
-        tip_center=np.asarray(bd["tip_center"], np.float64),
-        tip_quaternion=np.asarray(bd["tip_quat"], np.float64),
-        in_contact=np.asarray(arr.active) > 0,
+        **geometry_fields(arr, bd),
         forces=forces,
         phase_ok=phase_ok,
         terms=terms,
         stats=stats,
         goal_reached=goal_ok,
         exact_status=status,
-        relaxed_forces=np.asarray(bd["forces"], np.float64),
         uv=np.asarray(bd["uv"], np.float64),
         face=np.asarray(arr.face),
         config=config,

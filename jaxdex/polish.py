@@ -224,7 +224,7 @@ def _numbers(ev: dict, e_smooth: float) -> dict:
 def plan_for(problem: Any, V: Any, *, seed: int = 0, energy: float = float("nan")) -> Any:
     """A jaxdex.local_plan.Plan for a given symbol matrix V (n, k) (no annealing): the
     rollout of ``energy.breakdown`` and exact (Clarabel) forces, as the planner's check."""
-    from jaxdex.local_plan import Plan
+    from jaxdex.local_plan import Plan, geometry_fields
 
     st, arr = problem.static, problem.arrays
     V = np.asarray(V, np.int32)
@@ -239,17 +239,9 @@ def plan_for(problem: Any, V: Any, *, seed: int = 0, energy: float = float("nan"
     return Plan(
         scene=problem.scene, seed=int(seed), feasible=ev["feasible"],
         energy=float(bd["energy"]) if np.isnan(energy) else float(energy), V=V,
-        modes=symbols[V], times=np.asarray(arr.times, np.float64),
-        object_position=np.asarray(arr.obj_pos, np.float64),
-        object_quaternion=np.asarray(arr.obj_quat, np.float64),
-        contact_point=np.asarray(bd["point"], np.float64),
-        normal=np.asarray(bd["normal"], np.float64),
-        tip_center=np.asarray(bd["tip_center"], np.float64),
-        tip_quaternion=np.asarray(bd["tip_quat"], np.float64),
-        in_contact=np.asarray(arr.active, np.float64) > 0, forces=ev["forces"],
+        modes=symbols[V], **geometry_fields(arr, bd), forces=ev["forces"],
         phase_ok=ev["phase_ok"], terms=terms, stats={}, goal_reached=ev["goal_ok"],
-        exact_status=ev["status"], relaxed_forces=np.asarray(bd["forces"], np.float64),
-        config={"dtype": str(jnp.dtype(arr.eta0.dtype))})
+        exact_status=ev["status"], config={"dtype": str(jnp.dtype(arr.eta0.dtype))})
 
 
 def polish_plan(plan: Any, *, problem: Any = None, config: PolishConfig = DEFAULT_CONFIG,
