@@ -76,12 +76,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--scenes", nargs="*", default=list(SCENES))
     ap.add_argument("--seed-start", type=int, default=0)
+    ap.add_argument("--keep", type=Path, default=None, metavar="DIR",
+                    help="keep each run's output folder under DIR (default: a temp dir)")
     args = ap.parse_args(argv)
     seeds = 1 if args.quick else args.seeds
     scenes = ["three_arms_box"] if args.quick else args.scenes
     t0 = time.time()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
+        if args.keep is not None:
+            args.keep.mkdir(parents=True, exist_ok=True)
+            tmp = str(args.keep)
         for seed in range(args.seed_start, args.seed_start + seeds):
             for scene in scenes:  # seed-major: an interrupted run still covers both scenes
                 row = run_one(scene, seed, args.chains, args.steps, Path(tmp))

@@ -259,3 +259,88 @@ def test_hand_shells_follow_the_palm_pose():
     # finger k's tip is outside finger j's shell somewhere (the shells are per finger)
     wrong = reach.shell_violation(world, T[:, 1:, :3, 3][:, [1, 2, 0]])
     assert float(jnp.max(wrong)) > 0.01
+
+
+# ------------------------------------------------------------------ audit (MuJoCo clearance)
+
+
+def _nominal_three_arms():
+    return np.tile(robot.PUMA_NOMINAL, 3)[None]
+
+
+ARM_JOINTS = tuple(f"arm{k}_q{i}" for k in range(3) for i in range(1, 7))
+
+
+def _geom_pos(model, q, geom):
+    m = robot.load_model(model)
+    d = mujoco.MjData(m)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(m, d)
+    return d.geom_xpos[m.geom(geom).id].copy()
+
+
+def test_clearance_sphere_and_box_objects_closed_forms():
+    from jaxdex.robots import audit
+
+    q = _nominal_three_arms()
+    w = _geom_pos("three_arms", q[0], "arm1_wrist_g")  # sphere, r = 0.04
+    ident = np.array([[1.0, 0, 0, 0]])
+    for gap in (0.03, -0.01):  # clear and penetrating
+        # sphere object r = 0.05 straight above the wrist ball
+        c = w + np.array([0.0, 0.0, 0.04 + 0.05 + gap])
+        cl = audit.clearance("three_arms", ARM_JOINTS, q, c[None], ident, "sphere", (0.05,))
+        p = cl.pairs.index(("arm1_wrist_g", audit.OBJECT_GEOM))
+        assert cl.kinds[p] == "object"
+        assert cl.distance[0, p] == pytest.approx(gap, abs=1e-9)
+        # box object (half 0.1) with its -z face gap above the wrist ball
+        c = w + np.array([0.0, 0.0, 0.04 + 0.1 + gap])
+        cl = audit.clearance("three_arms", ARM_JOINTS, q, c[None], ident, "box", (0.1,) * 3)
+        assert cl.distance[0, p] == pytest.approx(gap, abs=1e-6)
+
+
+def test_clearance_pairs_leave_out_intended_contacts():
+    from jaxdex.robots import audit
+
+    _, pairs, kinds = audit.collision_model("three_arms", "box", (0.06, 0.06, 0.06))
+    m = audit.collision_model("three_arms", "box", (0.06, 0.06, 0.06))[0]
+    named = [(m.geom(a).name, m.geom(b).name) for a, b in pairs]
+    assert not any(a.endswith("_tip_g") and b == audit.OBJECT_GEOM for a, b in named)
+    assert not any("pedestal" in a and b == "floor" for a, b in named)
+    assert not any(a[:4] == b[:4] for a, b in named if b.startswith("arm"))  # same arm
+    # every geom of an arm faces every geom of the other two arms (11 geoms per arm)
+    assert kinds.count("robots") == 3 * 11 * 11
+    assert ("arm0_tip_g", "table_top") in named and ("arm2_link4_g0", audit.OBJECT_GEOM) in named
+
+
+def test_object_poses_slerp_between_phases():
+    from jaxdex.robots import audit
+
+    h = math.radians(15)
+    plan = {"phases": [
+        {"object_pose": {"position": [0, 0, 0.6], "quaternion": [1, 0, 0, 0]}},
+        {"object_pose": {"position": [0.04, 0, 0.62],
+                         "quaternion": [math.cos(h), 0, 0, math.sin(h)]}}]}
+    p, qt = audit.object_poses(plan, np.array([0.0, 0.5, 1.0]))
+    np.testing.assert_allclose(p[1], [0.02, 0, 0.61], atol=1e-12)
+    np.testing.assert_allclose(qt[1], [math.cos(h / 2), 0, 0, math.sin(h / 2)], atol=1e-12)
+    np.testing.assert_allclose(qt[2], [math.cos(h), 0, 0, math.sin(h)], atol=1e-12)
+
+
+def test_committed_fig3_plan_is_collision_free_at_its_phases():
+    import json
+    from pathlib import Path
+
+    from jaxdex.robots import audit
+
+    plan = json.loads((Path(__file__).resolve().parents[1] /
+                       "paper_figs/data/three_arms_box_plan.json").read_text())
+    q = np.array([np.concatenate([ph["joints"][f"arm{k}"] for k in range(3)])
+                  for ph in plan["phases"]])
+    lam = np.arange(len(plan["phases"]), dtype=float)
+    pos, quat = audit.object_poses(plan, lam)
+    cl = audit.clearance("three_arms", ARM_JOINTS, q, pos, quat, "box",
+                         plan["object"]["half_extents"])
+    assert cl.distance.min() > 0.0
+    # the balls' sticks (r 12 mm inside the r 15 mm balls) pass 3 mm from the faces
+    obj = np.asarray(cl.kinds) == "object"
+    assert cl.distance[:, obj].min() == pytest.approx(0.003, abs=5e-4)
