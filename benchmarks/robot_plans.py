@@ -31,7 +31,27 @@ RESULTS = ROOT / "benchmarks" / "results"
 SCENES = ("three_arms_box", "puma_hand_cube")
 FIELDS = ("scene", "seed", "chains", "steps", "rc", "feasible", "validation", "ik_ok",
           "ik_max_residual_mm", "ik_max_step_rad", "limits_ok", "success", "compile_s",
-          "run_s", "ik_s", "references_s", "wall_s", "reference_duration_s", "error")
+          "run_s", "ik_s", "references_s", "wall_s", "reference_duration_s",
+          "collision_free", "colliding_samples", "audit_samples", "min_clearance_mm",
+          "worst_pair", "max_tip_dev_mm", "max_contact_gap_mm", "error")
+
+
+def audit_columns(out: Path, rob: dict) -> dict:
+    """Collision / tip audit columns: robots.json["audit"], else ``audit_run`` on the run
+    folder (the same function, for runs made before jaxdex plan recorded it)."""
+    aud = rob.get("audit")
+    if not aud or "min_clearance_m" not in aud:
+        if not (out / "references.csv").is_file():
+            return {}
+        from jaxdex.robots.audit import audit_run
+
+        aud = audit_run(out)
+    return {"collision_free": aud["collision_free"],
+            "colliding_samples": aud["colliding_samples"], "audit_samples": aud["samples"],
+            "min_clearance_mm": round(aud["min_clearance_m"] * 1e3, 3),
+            "worst_pair": "/".join(aud["worst_pair"]),
+            "max_tip_dev_mm": round(aud["max_tip_deviation_m"] * 1e3, 4),
+            "max_contact_gap_mm": round(aud["max_contact_gap_m"] * 1e3, 4)}
 
 
 def run_one(scene: str, seed: int, chains: int, steps: int, tmp: Path) -> dict:
@@ -63,6 +83,7 @@ def run_one(scene: str, seed: int, chains: int, steps: int, tmp: Path) -> dict:
                ik_s=round(float(rob.get("ik_s") or 0), 2),
                references_s=round(float(rob.get("references_s") or 0), 2),
                reference_duration_s=rob.get("duration_s"), error=rob.get("error", ""))
+    row.update(audit_columns(out, rob))
     row["success"] = bool(r.returncode == 0 and row["feasible"] and row["validation"]
                           and row["ik_ok"])
     return row
@@ -78,7 +99,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed-start", type=int, default=0)
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR",
                     help="keep each run's output folder under DIR (default: a temp dir)")
+    ap.add_argument("--rescore", type=Path, default=None, metavar="CSV",
+                    help="rebuild the tables from a robot_plans.csv and the run folders kept "
+                         "under --keep (adds the audit columns); runs nothing")
     args = ap.parse_args(argv)
+    if args.rescore is not None:
+        return rescore(args, argv)
     seeds = 1 if args.quick else args.seeds
     scenes = ["three_arms_box"] if args.quick else args.scenes
     t0 = time.time()
@@ -93,6 +119,29 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append(row)
                 print(json.dumps(row), flush=True)
                 write_results(rows, args, scenes, time.time() - t0, argv)  # after each run
+    print((RESULTS / f"{_name(args)}.md").read_text())
+    return 0
+
+
+def rescore(args: argparse.Namespace, argv: list[str] | None) -> int:
+    """Re-read the rows of ``args.rescore`` and add the audit columns from ``args.keep``."""
+    with open(args.rescore, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    for row in rows:
+        for k in FIELDS:
+            row.setdefault(k, "")
+        for k in ("success", "feasible", "validation", "ik_ok", "limits_ok"):
+            row[k] = {"True": True, "False": False}.get(row[k], row[k])
+        out = args.keep / f"{row['scene']}-{row['seed']}"
+        try:
+            rob = json.loads((out / "robots.json").read_text())
+        except (OSError, ValueError):
+            rob = {}
+        row.update(audit_columns(out, rob))
+        print(json.dumps(row), flush=True)
+    scenes = [s for s in SCENES if any(r["scene"] == s for r in rows)]
+    args.chains, args.steps = rows[0]["chains"], rows[0]["steps"]
+    write_results(rows, args, scenes, sum(float(r["wall_s"]) for r in rows), argv)
     print((RESULTS / f"{_name(args)}.md").read_text())
     return 0
 
@@ -118,13 +167,24 @@ def write_results(rows: list[dict], args: argparse.Namespace, scenes: list[str],
         f"- machine: {platform.platform()}, {os.cpu_count()} CPUs, load average {load} at "
         "the end (shared machine: timings are noisy)",
         f"- command: `.venv/bin/python {cmd}`",
-        f"- settings: {args.chains} chains, {args.steps} annealing steps per chain; success ="
+        f"- settings: {args.chains} chains, {args.steps} annealing steps per chain (the"
+        " `jaxdex plan` defaults are 1024 chains, 1000 steps); success ="
         " feasible and validate(plan.json) passes and IK residual < 1 mm, joint limits,"
         " joint steps <= 0.1 rad",
+        "- audit (not part of success; jaxdex.robots.audit, MuJoCo mj_geomDistance on the"
+        " robot model at every 5th 3 ms reference sample): collision-free = no link of a"
+        " robot penetrates the object, the table, the floor or another robot / finger (a"
+        " tip sphere on the object is the planned contact and is left out); tip dev ="
+        " largest distance of a tip from the planned centres (linear between phases) along"
+        " the references; contact gap = largest |distance| of a holding tip from the"
+        " object",
         f"- wall time: {wall:.0f} s ({len(rows)} runs)", "",
         "| scene | success | feasible | validation | IK ok | max IK residual mm "
-        "| max joint step rad | median wall s | median compile s | median run s |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| max joint step rad | collision-free | min link clearance mm | max tip dev mm "
+        "| max contact gap mm | median wall s | max wall s | median compile s "
+        "| median run s |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
+        "| ---: | ---: | ---: |",
     ]
 
     def med(v):
@@ -140,10 +200,18 @@ def write_results(rows: list[dict], args: argparse.Namespace, scenes: list[str],
 
         res = [float(r["ik_max_residual_mm"]) for r in rs if r["ik_max_residual_mm"] != ""]
         stp = [float(r["ik_max_step_rad"]) for r in rs if r["ik_max_step_rad"] not in ("", None)]
+        def col(key, f, rs=rs):
+            v = [float(r[key]) for r in rs if r.get(key) not in ("", None)]
+            return f(v) if v else float("nan")
+
+        free = sum(1 for r in rs if r.get("collision_free") in (True, "True"))
         lines.append(
             f"| {scene} | {cnt('success')}/{n} | {cnt('feasible')}/{n} | {cnt('validation')}/{n}"
             f" | {cnt('ik_ok')}/{n} | {max(res, default=float('nan')):.3g} | "
-            f"{max(stp, default=float('nan')):.3g} | {med(r['wall_s'] for r in rs):.0f} | "
+            f"{max(stp, default=float('nan')):.3g} | {free}/{n} | "
+            f"{col('min_clearance_mm', min):.3g} | {col('max_tip_dev_mm', max):.3g} | "
+            f"{col('max_contact_gap_mm', max):.3g} | {med(r['wall_s'] for r in rs):.0f} | "
+            f"{col('wall_s', max):.0f} | "
             f"{med(r['compile_s'] for r in rs):.0f} | {med(r['run_s'] for r in rs):.0f} |")
     lines.append("")
     (RESULTS / f"{name}.md").write_text("\n".join(lines))

@@ -9,7 +9,9 @@
 - ``tip_deviation``: the distance of the tip sites (MuJoCo FK) from the planned fingertip
   centres interpolated linearly between phases, at any phase parameter lambda, e.g. at
   every 3 ms reference sample (so also between the IK samples).
-- ``audit_run(dir)``: both for a ``jaxdex plan`` output folder (plan.json, references.csv).
+- ``contact_gaps``: signed distance of each tip sphere from the object (0 = touching).
+- ``audit_run(dir)``: all three for a ``jaxdex plan`` output folder (plan.json,
+  references.csv).
 """
 
 from __future__ import annotations
@@ -165,11 +167,35 @@ def read_references(path: Path) -> tuple[list[str], np.ndarray]:
     return rows[0], np.asarray(rows[1:], dtype=float)
 
 
-def audit_run(run: Path, *, every: int = 5) -> dict:
-    """Clearance and tip deviation of a ``jaxdex plan`` robot run folder, at every
-    ``every``-th reference sample (and the last). Returns a summary dict (metres)."""
+def contact_gaps(model: str, joint_names: tuple[str, ...], q: np.ndarray,
+                 object_pos: np.ndarray, object_quat: np.ndarray, shape: str,
+                 size: tuple[float, ...], tips: tuple[str, ...]) -> np.ndarray:
+    """Signed distance (S, k) of each tip sphere geom (``<tip site>_g``) from the object."""
+    m, _, _ = collision_model(model, shape, tuple(float(s) for s in size))
+    d = mujoco.MjData(m)
+    adr = np.array([m.jnt_qposadr[m.joint(n).id] for n in joint_names])
+    gid = [m.geom(f"{t}_g").id for t in tips]
+    obj = m.geom(OBJECT_GEOM).id
+    out = np.empty((q.shape[0], len(tips)))
+    fromto = np.zeros(6)
+    for s in range(q.shape[0]):
+        d.qpos[adr] = q[s]
+        d.mocap_pos[0] = object_pos[s]
+        d.mocap_quat[0] = object_quat[s]
+        mujoco.mj_kinematics(m, d)
+        for k, g in enumerate(gid):
+            out[s, k] = mujoco.mj_geomDistance(m, d, g, obj, DISTMAX, fromto)
+    return out
+
+
+def audit_run(run: Path, plan: dict | None = None, *, every: int = 5) -> dict:
+    """Clearance, tip deviation and tip-object gaps of a ``jaxdex plan`` robot run folder
+    (references.csv; plan.json unless ``plan`` is given), at every ``every``-th reference
+    sample (and the last). Returns a summary dict (metres). The contact gap counts the
+    samples between two phases in which the agent is in contact."""
     run = Path(run)
-    plan = json.loads((run / "plan.json").read_text())
+    if plan is None:
+        plan = json.loads((run / "plan.json").read_text())
     head, val = read_references(run / "references.csv")
     idx = np.unique(np.r_[np.arange(0, val.shape[0], every), val.shape[0] - 1])
     val = val[idx]
@@ -182,8 +208,13 @@ def audit_run(run: Path, *, every: int = 5) -> dict:
     obj = plan["object"]
     size = obj["half_extents"] if obj["shape"] == "box" else [obj["radius"]]
     cl = clearance(model, joints, q, pos, quat, obj["shape"], size)
-    dev = tip_deviation(model, joints, q, tuple(chain_spec(c).tip for c in chains),
-                        planned_tips(plan, lam))
+    tips = tuple(chain_spec(c).tip for c in chains)
+    dev = tip_deviation(model, joints, q, tips, planned_tips(plan, lam))
+    gaps = contact_gaps(model, joints, q, pos, quat, obj["shape"], size, tips)
+    held = np.array([[a["in_contact"] for a in ph["agents"]] for ph in plan["phases"]], bool)
+    j = np.minimum(np.floor(np.clip(lam, 0, held.shape[0] - 1)).astype(int), held.shape[0] - 2)
+    both = held[j] & held[j + 1]  # (S, k) in contact through the interval
+    g = np.abs(gaps[both]) if both.any() else np.zeros(1)
     worst = np.unravel_index(int(np.argmin(cl.distance)), cl.distance.shape)
     kinds = np.asarray(cl.kinds)
     by_kind = {k: float(cl.distance[:, kinds == k].min()) for k in sorted(set(cl.kinds))}
@@ -197,4 +228,5 @@ def audit_run(run: Path, *, every: int = 5) -> dict:
         "colliding_pairs": sorted({"/".join(cl.pairs[p]) for p in np.flatnonzero(hit.any(0))}),
         "collision_free": bool(not hit.any()),
         "max_tip_deviation_m": float(dev.max()),
+        "max_contact_gap_m": float(g.max()),
     }

@@ -9,7 +9,9 @@ times the joint path of all robots with one MSRS lambda (improved mode, cubic sp
 through the dense IK samples) and samples joint position references and contact force
 references (linear in the phase parameter) every ``dt`` (3 ms, the thesis's controller
 period). ``write_outputs(scene, plan, out)`` does both, adds per-phase ``joints``
-{robot: [q...]} to the plan dict and writes ``references.csv`` and ``robots.json``.
+{robot: [q...]} to the plan dict, writes ``references.csv`` and ``robots.json``, and
+records ``jaxdex.robots.audit.audit_run`` (MuJoCo link clearance along the references,
+tip deviation from the plan) under ``robots.json["audit"]``.
 
 Needs the ``robots`` extra (torch); ``jaxdex.robots.require_torch`` raises a one-line
 UserError naming it.
@@ -287,6 +289,7 @@ def write_outputs(scene: Any, plan: dict, out: Any, *, log: Any = None,
     from pathlib import Path
 
     from jaxdex.planjson import atomic_write_text, write_json
+    from jaxdex.robots.audit import audit_run
 
     out = Path(out)
     t0 = time.perf_counter()
@@ -298,13 +301,19 @@ def write_outputs(scene: Any, plan: dict, out: Any, *, log: Any = None,
     ref = references(rj, plan, dt=dt)
     t_ref = time.perf_counter() - t0
     atomic_write_text(out / "references.csv", references_csv(ref))
+    t0 = time.perf_counter()
+    try:
+        aud = audit_run(out, plan)
+    except Exception as exc:  # an independent check must not lose the plan
+        aud = {"error": f"{type(exc).__name__}: {exc}"}
+    aud["audit_s"] = time.perf_counter() - t0
     if log is not None and hasattr(log, "log_joint_states"):
         log.log_joint_states(joint_state_messages(ref))
     info = {"robots": list(rj.robots), "joints": {r: list(rj.joint_names[r]) for r in rj.robots},
             "ik": rj.report, "ik_s": t_ik, "references_s": t_ref, "dt": dt,
             "duration_s": ref.duration, "msrs": ref.summary,
             "limits": {"arm": ARM_LIMITS, "finger": FINGER_LIMITS},
-            "references": str(out / "references.csv")}
+            "references": str(out / "references.csv"), "audit": aud}
     write_json(out / "robots.json", info)
     return info
 
@@ -337,4 +346,12 @@ def plan_hook(scene: Any, plan: dict, out: Any, log: Any = None,
         f"{ik['max_residual_m'] * 1e3:.3g} mm, max joint step {ik['max_step_rad']:.3g} rad, "
         f"limits {'ok' if ik['limits_ok'] else 'VIOLATED'}; references "
         f"{info['duration_s']:.3g} s at {info['dt'] * 1e3:g} ms\n")
+    aud = info.get("audit") or {}
+    if "min_clearance_m" in aud:
+        worst = " / ".join(aud["worst_pair"])
+        sys.stderr.write(
+            f"jaxdex plan: robots: link clearance min {aud['min_clearance_m'] * 1e3:.3g} mm "
+            f"({worst}), {aud['colliding_samples']} of {aud['samples']} samples colliding; "
+            f"tips within {aud['max_tip_deviation_m'] * 1e3:.3g} mm of the plan and "
+            f"{aud['max_contact_gap_m'] * 1e3:.3g} mm of the object along the references\n")
     return info
