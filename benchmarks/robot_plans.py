@@ -63,13 +63,17 @@ def run_one(scene: str, seed: int, chains: int, steps: int, tmp: Path) -> dict:
     t0 = time.perf_counter()
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=ROOT)
     wall = time.perf_counter() - t0
+    if out.is_dir():
+        (out / "stderr.txt").write_text(r.stderr)
     row = {k: "" for k in FIELDS}
     row.update(scene=scene, seed=seed, chains=chains, steps=steps, rc=r.returncode,
                wall_s=round(wall, 2))
     try:
         s = json.loads((out / "summary.json").read_text())
     except (OSError, ValueError):
-        row["error"] = (r.stderr.strip().splitlines() or ["no summary.json"])[-1][:200]
+        lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()
+                 and not ln.startswith(("For simplicity", "-----"))]
+        row["error"] = (lines or ["no summary.json"])[-1][:200]
         row["success"] = False
         return row
     rob = s.get("robots") or {}
