@@ -67,7 +67,7 @@ class MSRSParams(NamedTuple):
 
 def default_params(dtype=jnp.float64) -> MSRSParams:
     """Default parameters (tuned on the benchmark generator, benchmarks/msrs.py)."""
-    return MSRSParams(jnp.asarray(0.9, dtype), jnp.asarray(0.5, dtype))
+    return MSRSParams(jnp.asarray(1.0, dtype), jnp.asarray(0.5, dtype))
 
 
 class CellLimits(NamedTuple):
@@ -202,10 +202,10 @@ def speed_limits(B: Array, U: Array, vmax: Array, amax: Array, jmax: Array,
     """Path acceleration and jerk limits (...,) for speeds <= U (...,); B (..., 5, d).
 
     Accelerating (ldd in [0, A]): q'+ A + q''+ U^2 <= amax and q'- A + q''- U^2 <= amax;
-    decelerating swaps q'+ and q'-. Jerk: |q'| J + 3 |q''| U A + |q'''| U^3 <= jmax, split
-    as 3 |q''| U A <= cjc r and |q'| J <= (1 - cjc) r (all of r where q'' = 0) with
-    r = jmax - |q'''| U^3, so that
-    A and J both decrease with U (limits at U hold at every lower speed).
+    decelerating swaps q'+ and q'-. Jerk: |q'| J + 3 |q''| U A + |q'''| U^3 <= jmax with
+    r = jmax - |q'''| U^3: A is also capped by 3 |q''| U A <= cjc r, and J takes what is
+    left, J = min_k (r - 3 |q''| U A) / |q'| (per direction). At a lower speed every
+    term is smaller, so the limits at U hold at every lower speed.
     """
     p1, n1, p2, n2, m3 = (B[..., i, :] for i in range(5))
     m1, m2 = jnp.maximum(p1, n1), jnp.maximum(p2, n2)
@@ -214,13 +214,13 @@ def speed_limits(B: Array, U: Array, vmax: Array, amax: Array, jmax: Array,
     jr = jmax - m3 * Uc**3
     ja = _safe_div(cjc * jr, 3.0 * m2 * Uc)
     rp, rn = amax - p2 * U2, amax - n2 * U2
-    J = jnp.clip(jnp.min(_safe_div(jnp.where(m2 > 0, 1.0 - cjc, 1.0) * jr, m1), axis=-1),
-                 TINY, BIG)
     out = []
     for a1, a2 in ((p1, n1), (n1, p1)):
         ak = jnp.minimum(jnp.minimum(_safe_div(rp, a1), _safe_div(rn, a2)), ja)
         ak = jnp.where((rp < 0) | (rn < 0), 0.0, ak)
         A = jnp.clip(jnp.min(ak, axis=-1), TINY, BIG)
+        left = jnp.maximum(jr - 3.0 * m2 * Uc * A[..., None], 0.0)
+        J = jnp.clip(jnp.min(_safe_div(left, m1), axis=-1), TINY, BIG)
         out += [A, J]
     return Limits(*out)
 
@@ -260,20 +260,24 @@ def reach(w: Array, d: Array, A: Array, J: Array) -> Array:
     return w + jnp.maximum(jnp.where(d >= dstar, dl, ds), 0.0)
 
 
-def node_speeds(h: Array, lim: Limits, ncap: Array, w0: Array) -> Array:
+LEVELS = (1.0, 0.95, 0.9, 0.85, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1)
+
+
+def node_speeds(h: Array, lim: Limits, top: Array, ncap: Array, w0: Array) -> Array:
     """Forward (up limits) / backward (down limits) passes: node speeds w (P+1,) with
-    w_0 = min(w0, ncap_0), w_P = 0; lim (P,) per cell."""
+    w_0 = min(w0, ncap_0), w_P = 0. lim (P, K): limits of each cell valid at speeds up
+    to top (P, K) (speed levels); a step takes the best level, min(top, reach)."""
 
     def step(w, xs):
-        hi, Ai, Ji, cap = xs
-        wn = jnp.minimum(cap, reach(w, hi, Ai, Ji))
+        hi, Ai, Ji, ui, cap = xs
+        wn = jnp.minimum(cap, jnp.max(jnp.minimum(ui, reach(w, hi[None], Ai, Ji))))
         return wn, wn
 
     w_start = jnp.minimum(w0, ncap[0])
-    _, wf = jax.lax.scan(step, w_start, (h, lim.Au, lim.Ju, ncap[1:]))
+    _, wf = jax.lax.scan(step, w_start, (h, lim.Au, lim.Ju, top, ncap[1:]))
     wf = jnp.concatenate([w_start[None], wf])
     end = jnp.zeros((), h.dtype)
-    _, wb = jax.lax.scan(step, end, (h, lim.Ad, lim.Jd, wf[:-1]), reverse=True)
+    _, wb = jax.lax.scan(step, end, (h, lim.Ad, lim.Jd, top, wf[:-1]), reverse=True)
     return jnp.concatenate([wb, end[None]])
 
 
@@ -422,8 +426,9 @@ def _select(c: Array, a, b):
 
 
 def _passes(cl: CellLimits, ncap: Array, w0: Array, lims: tuple, cjc: Array) -> Array:
-    U = jnp.maximum(ncap[:-1], ncap[1:])
-    return node_speeds(cl.h, speed_limits(cl.B, U, *lims, cjc), ncap, w0)
+    U = jnp.maximum(ncap[:-1], ncap[1:])[:, None] * jnp.asarray(LEVELS, cl.h.dtype)
+    L = speed_limits(cl.B[:, None], U, *lims, cjc)  # (P, K)
+    return node_speeds(cl.h, L, U, ncap, w0)
 
 
 def _plan_of(w: Array, cl: CellLimits, lam: Array, lims: tuple, cjc: Array) -> _Plan:
