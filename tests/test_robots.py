@@ -344,3 +344,38 @@ def test_committed_fig3_plan_is_collision_free_at_its_phases():
     # the balls' sticks (r 12 mm inside the r 15 mm balls) pass 3 mm from the faces
     obj = np.asarray(cl.kinds) == "object"
     assert cl.distance[:, obj].min() == pytest.approx(0.003, abs=5e-4)
+
+
+NO_TORCH_REST = """
+import importlib, pkgutil, sys
+sys.modules["torch"] = None
+sys.modules["pytorch_kinematics"] = None
+import jaxdex
+from jaxdex.cli import main
+from jaxdex.errors import UserError
+for mod in pkgutil.walk_packages(jaxdex.__path__, "jaxdex."):
+    try:
+        importlib.import_module(mod.name)
+    except UserError as exc:
+        print("NEEDS", mod.name, str(exc))
+sys.exit(main(["plan", sys.argv[1], "--chains", "4", "--steps", "30", "--chunk", "10",
+               "--out", sys.argv[2], "--no-plots", "--quiet"]))
+"""
+
+
+@pytest.mark.slow
+def test_without_torch_everything_else_works(tmp_path):
+    """Without torch every module but the IK ones imports, and a non-robot plan runs."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-c", NO_TORCH_REST,
+                        str(root / "configs/scenes/planar_disk_2f.toml"), str(out)],
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    needs = [ln.split()[1] for ln in r.stdout.splitlines() if ln.startswith("NEEDS ")]
+    assert sorted(needs) == ["jaxdex.robots.ik", "jaxdex.robots.joint_paths"]
+    assert all("pip install 'jaxdex[robots]'" in ln for ln in r.stdout.splitlines()
+               if ln.startswith("NEEDS "))
+    assert (out / "plan.json").is_file() and (out / "summary.json").is_file()
