@@ -379,3 +379,40 @@ def test_without_torch_everything_else_works(tmp_path):
     assert all("pip install 'jaxdex[robots]'" in ln for ln in r.stdout.splitlines()
                if ln.startswith("NEEDS "))
     assert (out / "plan.json").is_file() and (out / "summary.json").is_file()
+
+
+def test_robot_scene_messages_draw_the_plan_in_foxglove(tmp_path):
+    """The /scene entity "robot_motion" of the committed Fig. 3 plan: ball spheres on the
+    planned fingertip centres, the object cube at the planned pose, valid MCAP."""
+    import json
+    from pathlib import Path
+
+    from jaxdex.mcaplog import McapLog, read_mcap
+    from jaxdex.robots import outputs
+
+    plan = json.loads((Path(__file__).resolve().parents[1] /
+                       "paper_figs/data/three_arms_box_plan.json").read_text())
+    n = len(plan["phases"])
+    q = np.array([np.concatenate([ph["joints"][f"arm{k}"] for k in range(3)])
+                  for ph in plan["phases"]])
+    lam = np.arange(n, dtype=float)
+    ref = outputs.References(lam * 0.5, lam, q, np.zeros_like(q), np.zeros((n, 3, 3)),
+                             ARM_JOINTS, ("arm0", "arm1", "arm2"), 0.5 * (n - 1), {})
+    msgs = outputs.robot_scene_messages(ref, plan, "three_arms", every=1)
+    assert len(msgs) == n
+    with McapLog(tmp_path / "r.mcap") as log:
+        outputs.log_robot_scene(log, msgs, 10**9)
+    got = read_mcap(tmp_path / "r.mcap")["/scene"]
+    assert len(got) == n and got[-1][1] == 10**9 + int(0.5 * (n - 1) * 1e9)
+    for j, (_, _, m) in enumerate(got):
+        (ent,) = m["entities"]
+        assert ent["id"] == "robot_motion"
+        balls = [s["pose"]["position"] for s in ent["spheres"] if s["size"]["x"] == 0.03]
+        assert len(balls) == 3
+        want = np.array([a["fingertip_center"] for a in plan["phases"][j]["agents"]])
+        have = np.array([[b["x"], b["y"], b["z"]] for b in balls])
+        assert np.abs(have - want).max() < 1e-3
+        cube = ent["cubes"][-1]
+        np.testing.assert_allclose([cube["pose"]["position"][c] for c in "xyz"],
+                                   plan["phases"][j]["object_pose"]["position"], atol=1e-9)
+        assert cube["size"]["x"] == pytest.approx(0.12)

@@ -280,11 +280,102 @@ def joint_state_messages(ref: References, *, every: int = 10) -> list[tuple[floa
     return out
 
 
+ROBOT_COLOR = {"r": 0.55, "g": 0.57, "b": 0.62, "a": 1.0}
+ROBOT_OBJECT_COLOR = {"r": 0.35, "g": 0.55, "b": 0.85, "a": 0.6}
+
+
+def robot_scene_messages(ref: References, plan: Mapping, model: str, *,
+                         every: int = 10) -> list[tuple[float, dict]]:
+    """foxglove.SceneUpdate entity "robot_motion" every ``every`` reference samples:
+    the robot link geoms (MuJoCo FK of the references; capsules as a cylinder and two
+    spheres), the table and the object at the same lambda, so robots and object move
+    together on the references' time line. [(t s, entity dict without timestamp)]."""
+    import mujoco
+
+    from jaxdex.robots.audit import object_poses
+    from jaxdex.robots.robot import load_model
+
+    m = load_model(model)
+    d = mujoco.MjData(m)
+    adr = np.array([m.jnt_qposadr[m.joint(n).id] for n in ref.columns])
+    idx = list(range(0, ref.t.shape[0], every))
+    if idx[-1] != ref.t.shape[0] - 1:
+        idx.append(ref.t.shape[0] - 1)
+    pos, quat = object_poses(plan, ref.lam[idx])
+    obj = plan["object"]
+    out = []
+    qbuf = np.zeros(4)
+    for n, s in enumerate(idx):
+        d.qpos[adr] = ref.q[s]
+        mujoco.mj_kinematics(m, d)
+        prims: dict[str, list] = {"spheres": [], "cylinders": [], "cubes": []}
+        for g in range(m.ngeom):
+            kind = int(m.geom_type[g])
+            if kind == mujoco.mjtGeom.mjGEOM_PLANE:
+                continue
+            mujoco.mju_mat2Quat(qbuf, d.geom_xmat[g])
+            w, x, y, z = (float(v) for v in qbuf)
+            p = d.geom_xpos[g]
+            pose = {"position": {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])},
+                    "orientation": {"x": x, "y": y, "z": z, "w": w}}
+            sz = m.geom_size[g]
+
+            def v3(a, b, c):
+                return {"x": float(a), "y": float(b), "z": float(c)}
+
+            if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+                prims["spheres"].append({"pose": pose, "size": v3(*[2 * sz[0]] * 3),
+                                         "color": ROBOT_COLOR})
+            elif kind in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER):
+                prims["cylinders"].append({"pose": pose, "size": v3(2 * sz[0], 2 * sz[0],
+                                                                    2 * sz[1]),
+                                           "bottom_scale": 1.0, "top_scale": 1.0,
+                                           "color": ROBOT_COLOR})
+                if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                    ax = d.geom_xmat[g].reshape(3, 3)[:, 2] * sz[1]
+                    for sgn in (-1.0, 1.0):
+                        c = p + sgn * ax
+                        prims["spheres"].append({
+                            "pose": {**pose, "position": v3(*c)},
+                            "size": v3(*[2 * sz[0]] * 3), "color": ROBOT_COLOR})
+            elif kind == mujoco.mjtGeom.mjGEOM_BOX:
+                prims["cubes"].append({"pose": pose, "size": v3(*(2 * sz)),
+                                       "color": ROBOT_COLOR})
+        opose = {"position": v3(*pos[n]),
+                 "orientation": {"x": float(quat[n, 1]), "y": float(quat[n, 2]),
+                                 "z": float(quat[n, 3]), "w": float(quat[n, 0])}}
+        if obj["shape"] == "box":
+            prims["cubes"].append({"pose": opose, "size": v3(*[2 * h for h in
+                                                               obj["half_extents"]]),
+                                   "color": ROBOT_OBJECT_COLOR})
+        elif obj["shape"] == "sphere":
+            prims["spheres"].append({"pose": opose, "size": v3(*[2 * obj["radius"]] * 3),
+                                     "color": ROBOT_OBJECT_COLOR})
+        ent = {"frame_id": "world", "id": "robot_motion", "lifetime": {"sec": 0, "nsec": 0},
+               "frame_locked": False, "metadata": []}
+        for key in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts",
+                    "models"):
+            ent[key] = prims.get(key, [])
+        out.append((float(ref.t[s]), ent))
+    return out
+
+
+def log_robot_scene(log: Any, messages: list[tuple[float, dict]], t0_ns: int) -> None:
+    """Write ``robot_scene_messages`` on the log's ``/scene`` topic from t0_ns."""
+    from jaxdex.mcaplog import stamp
+
+    for t, ent in messages:
+        tns = t0_ns + int(round(t * 1e9))
+        ts = stamp(tns)
+        log.write("/scene", {"deletions": [], "entities": [{"timestamp": ts, **ent}]}, tns)
+
+
 def write_outputs(scene: Any, plan: dict, out: Any, *, log: Any = None,
                   dt: float = DT, seed: int = 0) -> dict:
     """IK + references for a robot scene: sets ``plan["phases"][j]["joints"]``, writes
     ``out/references.csv`` and ``out/robots.json``, logs joint states on ``log`` (a
-    McapLog with ``log_joint_states``) when given. Returns the robots.json dict."""
+    McapLog with ``log_joint_states``) and the robots with the object on its ``/scene``
+    (entity "robot_motion", same time line) when given. Returns the robots.json dict."""
     import time
     from pathlib import Path
 
@@ -308,7 +399,11 @@ def write_outputs(scene: Any, plan: dict, out: Any, *, log: Any = None,
         aud = {"error": f"{type(exc).__name__}: {exc}"}
     aud["audit_s"] = time.perf_counter() - t0
     if log is not None and hasattr(log, "log_joint_states"):
-        log.log_joint_states(joint_state_messages(ref))
+        t0_ns = time.time_ns()
+        log.log_joint_states(joint_state_messages(ref), t0_ns=t0_ns)
+        if hasattr(log, "write"):  # the robots and the object in Foxglove's 3D panel
+            model = robot_chains_of(scene)[0].split("/")[0]
+            log_robot_scene(log, robot_scene_messages(ref, plan, model), t0_ns)
     info = {"robots": list(rj.robots), "joints": {r: list(rj.joint_names[r]) for r in rj.robots},
             "ik": rj.report, "ik_s": t_ik, "references_s": t_ref, "dt": dt,
             "duration_s": ref.duration, "msrs": ref.summary,
