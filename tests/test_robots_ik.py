@@ -204,3 +204,21 @@ def test_every_arm_reaches_the_table_workspace():
         res = ik.IKSolver(c, retries=8, seed=3).solve(g, q0=np.array(robot.PUMA_NOMINAL))
         assert res.success.all()
         assert np.abs(robot.chain_fk(c, res.q) - g).max() < 1e-3
+
+
+def test_independent_ik_jumps_between_branches_paths_do_not(arm_solver):
+    # the PUMA has up to 8 IK branches per point (and a free wrist roll near q5 = 0):
+    # solving the points of a line independently jumps between them, which the joint
+    # step check (<= 0.1 rad between samples, outputs.MAX_STEP) must see; warm-started
+    # paths stay on the start branch
+    name = "three_arms/arm1"
+    q_a = np.array([0.3, 0.8, -2.9, 0.4, 0.9, 0.2])
+    p_a = robot.chain_fk(name, q_a[None])[0]
+    line = p_a + np.linspace(0.0, 1.0, 21)[:, None] * np.array([0.12, -0.1, 0.08])
+    indep = arm_solver.solve(line)
+    assert indep.success.all()
+    jumps = np.abs(np.diff(indep.q, axis=0)).max(axis=1)
+    assert jumps.max() > 1.0
+    path = arm_solver.solve_path(line, q_a, max_step=0.1)
+    assert path.success.all()
+    assert np.abs(np.diff(np.vstack([q_a, path.q]), axis=0)).max() < 0.1
