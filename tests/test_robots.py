@@ -416,3 +416,35 @@ def test_robot_scene_messages_draw_the_plan_in_foxglove(tmp_path):
         np.testing.assert_allclose([cube["pose"]["position"][c] for c in "xyz"],
                                    plan["phases"][j]["object_pose"]["position"], atol=1e-9)
         assert cube["size"]["x"] == pytest.approx(0.12)
+
+
+def test_reachability_term_in_the_energy_closed_form():
+    """The annealing energy's workspace distance of an arm ball held still on the box
+    (V = 0) against the closed form |c_j - shoulder| - r_max with the box moving along
+    its lerp / z-turn path; a shell that the goal leaves by ~5 mm."""
+    import tomllib
+    from pathlib import Path
+
+    import jax.numpy as jnp
+    from jaxdex.kernels import energy
+
+    from jaxdex.problem import build_problem
+    from jaxdex.scene import parse_scene
+
+    root = Path(__file__).resolve().parents[1]
+    d = tomllib.loads((root / "configs/scenes/three_arms_box.toml").read_text())
+    sh, r_max = np.array([0.0, 0.75, 0.672]), 0.682
+    d["agents"][0]["workspace"] = {"shape": "shell", "center": sh.tolist(), "radius": r_max,
+                                   "inner_radius": 0.3}
+    pr = build_problem(parse_scene(d, "s.toml"), dtype=jnp.float64)
+    n = pr.static.n
+    V = jnp.zeros((n, pr.static.k), jnp.int32)
+    ws = np.asarray(jax.jit(lambda V: energy.full_cache(pr.static, pr.arrays, V))(V).ws)
+    t = np.linspace(0.0, 1.0, n + 1)
+    ang = math.radians(30) * t
+    # arm0 ball centre in the box frame: +y face contact (0, 0.06, 0) + radius 0.015 along +y
+    c = np.stack([0.04 * t - 0.075 * np.sin(ang), 0.075 * np.cos(ang), 0.6 + 0.02 * t], -1)
+    want = np.maximum(np.linalg.norm(c - sh, axis=1) - r_max, 0.0)
+    np.testing.assert_allclose(ws[:, 0], want, atol=1e-6)
+    assert want[0] == 0.0 and want[-1] > 0.004  # starts inside, ends outside
+    assert np.all(ws[:, 1:] == 0.0)  # the derived shells of the other arms hold
