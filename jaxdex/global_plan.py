@@ -61,6 +61,7 @@ from typing import Any
 import numpy as np
 
 from jaxdex.kernels import shapes
+from jaxdex.problem import MU_MARGIN
 from jaxdex.scene import quat_to_matrix as quat_matrix
 
 POSE_DECIMALS = 7  # node keys: positions rounded to 0.1 um, quaternions to 1e-7
@@ -173,6 +174,17 @@ class GlobalOptions:
     (``jaxdex.local_plan.plan``, ``anneal_chains`` x ``anneal_steps``, ``anneal_phases``
     phases per edge, None = the scene's) whose agents roll / slide; its final contacts
     become new candidates (chained edges). All annealed edges share one compiled kernel.
+    mu_margin: friction margin of the exact force solves: every contact of a state (all
+    resting: agents and pseudo-agents) uses mu * mu_margin (``jaxdex.problem.MU_MARGIN``,
+    as the local planner's rolling / resting contacts), so planned forces keep a slip
+    margin; load_transfer: load changes happen in static phases (nothing moves, so they
+    take no time once timed) between two equilibria: a place edge ends, and a lift edge
+    starts, with a phase at the touching pose in which the agents alone hold the object,
+    so the grip is never lighter than the air needs while the object is off the surface;
+    a relocation starts with an unload phase (the fingertip still at its contact, released:
+    the other contacts hold) and lands through a touch phase (at the landing point, still
+    released) before the place phase loads it, so no force vanishes or appears while a
+    fingertip moves.
     """
 
     rot_step: float | None = None
@@ -195,6 +207,8 @@ class GlobalOptions:
     anneal_chains: int = 128
     anneal_steps: int = 300
     anneal_phases: int | None = 8
+    mu_margin: float = MU_MARGIN
+    load_transfer: bool = True
 
 
 @dataclass
@@ -648,11 +662,12 @@ class GlobalPlanner:
         return ""
 
     def evaluate(self, pose: Pose, contacts: tuple, active: tuple | None = None,
-                 centers: np.ndarray | None = None) -> _Eval:
-        """Geometry and exact equilibrium of a static state (cached)."""
+                 centers: np.ndarray | None = None, pseudo: bool = True) -> _Eval:
+        """Geometry and exact equilibrium of a static state (cached); ``pseudo`` False:
+        the agents alone hold the object (obstacle contacts carry no load)."""
         act = np.ones(self.k, bool) if active is None else np.asarray(active, bool)
         key = (pose.key(), tuple(contacts), tuple(act.tolist()),
-               None if centers is None else np.round(centers, 9).tobytes())
+               None if centers is None else np.round(centers, 9).tobytes(), pseudo)
         if key in self._cache:
             return self._cache[key]
         p, n, c = self.agent_world(pose, contacts)
@@ -664,11 +679,11 @@ class GlobalPlanner:
         if why:
             res = _Eval(False, np.zeros((k, 3)), [], math.inf, why)
         else:
-            ps = self.pseudo_contacts(pose)
+            ps = self.pseudo_contacts(pose) if pseudo else []
             ai = np.nonzero(act)[0]
             P = np.concatenate([p[ai], np.array([q["point"] for q in ps]).reshape(-1, 3)])
             N = np.concatenate([n[ai], np.array([q["normal"] for q in ps]).reshape(-1, 3)])
-            mu = np.concatenate([self.mu[ai], [q["mu"] for q in ps]])
+            mu = self.opt.mu_margin * np.concatenate([self.mu[ai], [q["mu"] for q in ps]])
             fmin = np.concatenate([self.f_min[ai], np.zeros(len(ps))])
             com = pose.world(self.com_body)
             self.stats["force_solves"] += 1
@@ -706,12 +721,23 @@ class GlobalPlanner:
         out = []
         if not self._clear_path(a, b):
             return None
+        zero = ["0"] * self.k
+        if self.opt.load_transfer and self.touching(a) and not self.touching(b):
+            ev = self.evaluate(a, contacts, pseudo=False)  # lift: the grip takes the load
+            if not ev.ok:
+                return None
+            out.append(self._phase(a, contacts, ev, zero))
         for j in range(1, m + 1):
             pp = interpolate(a, b, j / m)
+            if j == m and self.opt.load_transfer and self.touching(b) and not self.touching(a):
+                ev = self.evaluate(pp, contacts, pseudo=False)  # place: touch, still holding
+                if not ev.ok:
+                    return None
+                out.append(self._phase(pp, contacts, ev, zero))
             ev = self.evaluate(pp, contacts)
             if not ev.ok:
                 return None
-            out.append(self._phase(pp, contacts, ev, ["0"] * self.k))
+            out.append(self._phase(pp, contacts, ev, zero))
         return out
 
     def add_candidate(self, p_body: np.ndarray) -> int:
@@ -938,11 +964,14 @@ class GlobalPlanner:
                 found += 1
                 landed.append(self.cand[c])
                 phases = []
-                for w in path[:-1]:  # the path check covered the travelling fingertip
+                modes = ["0"] * self.k
+                modes[i] = "release"
+                # unload (fingertip still at its contact, no force: the others take the
+                # load), retreat, travel, approach, touch (at the landing point, no force)
+                stops = [centers[i], *path] if self.opt.load_transfer else path[:-1]
+                for w in stops:  # the path check covered the travelling fingertip
                     cc = centers.copy()
                     cc[i] = w
-                    modes = ["0"] * self.k
-                    modes[i] = "release"
                     phases.append(self._phase(pose, contacts, hold, modes, act, cc))
                 modes = ["0"] * self.k
                 modes[i] = "place"
