@@ -414,7 +414,7 @@ def test_robot_scene_messages_draw_the_plan_in_foxglove(tmp_path):
         assert np.abs(have - want).max() < 1e-3
         cube = ent["cubes"][-1]
         np.testing.assert_allclose([cube["pose"]["position"][c] for c in "xyz"],
-                                   plan["phases"][j]["object_pose"]["position"], atol=1e-9)
+                                   plan["phases"][j]["object_pose"]["position"], atol=1e-6)
         assert cube["size"]["x"] == pytest.approx(0.12)
 
 

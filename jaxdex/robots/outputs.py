@@ -285,11 +285,12 @@ ROBOT_OBJECT_COLOR = {"r": 0.35, "g": 0.55, "b": 0.85, "a": 0.6}
 
 
 def robot_scene_messages(ref: References, plan: Mapping, model: str, *,
-                         every: int = 10) -> list[tuple[float, dict]]:
+                         every: int = 20) -> list[tuple[float, dict]]:
     """foxglove.SceneUpdate entity "robot_motion" every ``every`` reference samples:
     the robot link geoms (MuJoCo FK of the references; capsules as a cylinder and two
     spheres), the table and the object at the same lambda, so robots and object move
-    together on the references' time line. [(t s, entity dict without timestamp)]."""
+    together on the references' time line (every 20 samples = 60 ms at 3 ms; numbers
+    rounded to 1e-6). [(t s, entity dict without timestamp)]."""
     import mujoco
 
     from jaxdex.robots.audit import object_poses
@@ -305,6 +306,10 @@ def robot_scene_messages(ref: References, plan: Mapping, model: str, *,
     obj = plan["object"]
     out = []
     qbuf = np.zeros(4)
+
+    def v3(a: float, b: float, c: float) -> dict:
+        return {"x": round(float(a), 6), "y": round(float(b), 6), "z": round(float(c), 6)}
+
     for n, s in enumerate(idx):
         d.qpos[adr] = ref.q[s]
         mujoco.mj_kinematics(m, d)
@@ -314,14 +319,10 @@ def robot_scene_messages(ref: References, plan: Mapping, model: str, *,
             if kind == mujoco.mjtGeom.mjGEOM_PLANE:
                 continue
             mujoco.mju_mat2Quat(qbuf, d.geom_xmat[g])
-            w, x, y, z = (float(v) for v in qbuf)
+            w, x, y, z = (round(float(v), 6) for v in qbuf)
             p = d.geom_xpos[g]
-            pose = {"position": {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])},
-                    "orientation": {"x": x, "y": y, "z": z, "w": w}}
+            pose = {"position": v3(*p), "orientation": {"x": x, "y": y, "z": z, "w": w}}
             sz = m.geom_size[g]
-
-            def v3(a, b, c):
-                return {"x": float(a), "y": float(b), "z": float(c)}
 
             if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
                 prims["spheres"].append({"pose": pose, "size": v3(*[2 * sz[0]] * 3),
@@ -342,8 +343,10 @@ def robot_scene_messages(ref: References, plan: Mapping, model: str, *,
                 prims["cubes"].append({"pose": pose, "size": v3(*(2 * sz)),
                                        "color": ROBOT_COLOR})
         opose = {"position": v3(*pos[n]),
-                 "orientation": {"x": float(quat[n, 1]), "y": float(quat[n, 2]),
-                                 "z": float(quat[n, 3]), "w": float(quat[n, 0])}}
+                 "orientation": {"x": round(float(quat[n, 1]), 6),
+                                 "y": round(float(quat[n, 2]), 6),
+                                 "z": round(float(quat[n, 3]), 6),
+                                 "w": round(float(quat[n, 0]), 6)}}
         if obj["shape"] == "box":
             prims["cubes"].append({"pose": opose, "size": v3(*[2 * h for h in
                                                                obj["half_extents"]]),
