@@ -90,8 +90,8 @@ def register(subparsers: Any) -> None:
                    help="optax steps of --polish (default: jaxdex.polish's)")
     p.add_argument("--planner", choices=("auto", "local", "global"), default="auto",
                    help="local (annealing), global (A* with relocation and pseudo-agents; "
-                        "jaxdex.global_plan) or auto: global when the goal is far and the "
-                        "carried grasp cannot reach it")
+                        "jaxdex.global_plan) or auto: the scene's task.planner, else global "
+                        "when the goal is far and the carried grasp cannot reach it")
     p.add_argument("--no-relocation", action="store_true",
                    help="global planner: no contact relocation (ablation)")
     p.add_argument("--no-pseudo-agents", action="store_true",
@@ -179,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
     check_out_dir(out, args.force)
     from jaxdex import global_plan
 
-    if args.planner == "global" or (args.planner == "auto" and global_plan.needs_global(scene)):
+    if global_plan.choose_planner(args.planner, scene) == "global":
         return global_plan.run_command(args, scene, scene_path, out, t_start)
     chains = 1 if args.mode == "single" else args.chains
     if args.mu_margin is not None and not 0 < args.mu_margin <= 1:

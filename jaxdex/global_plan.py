@@ -1190,6 +1190,17 @@ def needs_global(scene: Any) -> bool:
     return False
 
 
+def choose_planner(option: str, scene: Any) -> str:
+    """"local" or "global" for ``jaxdex plan --planner option``: an explicit option wins,
+    then the scene's ``task.planner``, then :func:`needs_global`."""
+    if option in ("local", "global"):
+        return option
+    wanted = getattr(scene.task, "planner", "auto")
+    if wanted in ("local", "global"):
+        return wanted
+    return "global" if needs_global(scene) else "local"
+
+
 def run_command(args: Any, scene: Any, scene_path: Path, out: Path, t_start: float) -> int:
     """``jaxdex plan --planner global`` (or auto): plan and write the run directory
     (plan.json, summary.json, config.json, scene.toml, run.mcap, plan.png); exit status."""

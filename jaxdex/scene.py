@@ -99,6 +99,11 @@ for curved objects).
 ``[task.goal]``   same keys as start.
 ``goal_contacts`` list of k points (dim each, body frame, on the surface within 1 mm),
            one per agent in agent order.
+``planner`` which planner ``jaxdex plan --planner auto`` (the default) runs: "local"
+           (annealing over V between start and goal), "global" (A* with relocation and
+           pseudo-agents, ``jaxdex.global_plan``) or "auto" (default: global when the
+           goal is far and carrying the start grasp there fails, see
+           ``global_plan.needs_global``); ``--planner local|global`` overrides it.
 
 ``[planner]`` (all optional)
 ----------------------------
@@ -125,6 +130,7 @@ from jaxdex.errors import UserError, user_error
 from jaxdex.kernels import shapes
 
 TASK_KINDS = ("object_manipulation", "grasp_adjustment", "dextrous_manipulation")
+TASK_PLANNERS = ("auto", "local", "global")
 CONTACT_TOL = 1e-3  # m, contact points must lie this close to the surface
 PENETRATION_TOL = 1e-6  # m
 QUAT_TOL = 1e-3  # accepted deviation of |q| from 1 (then normalised)
@@ -224,12 +230,14 @@ class ObstacleSpec:
 
 @dataclass(frozen=True)
 class TaskSpec:
-    """kind, start Pose, goal Pose | None, goal_contacts (k, 3) body frame | None."""
+    """kind, start Pose, goal Pose | None, goal_contacts (k, 3) body frame | None,
+    planner ("auto", "local" or "global": what ``jaxdex plan --planner auto`` runs)."""
 
     kind: str
     start: Pose
     goal: Pose | None = None
     goal_contacts: np.ndarray | None = None
+    planner: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -697,7 +705,9 @@ def _parse_pose(V: _V, key: str, raw: Any, dim: int) -> Pose:
 
 
 def _parse_task(V: _V, raw: Any, dim: int, k: int) -> TaskSpec:
-    V.table("task", raw, ("start",), ("kind", "goal", "goal_contacts"))
+    V.table("task", raw, ("start",), ("kind", "goal", "goal_contacts", "planner"))
+    planner = (V.string("task.planner", raw["planner"], TASK_PLANNERS) if "planner" in raw
+               else "auto")
     start = _parse_pose(V, "task.start", raw["start"], dim)
     goal = _parse_pose(V, "task.goal", raw["goal"], dim) if "goal" in raw else None
     gc = None
@@ -725,7 +735,7 @@ def _parse_task(V: _V, raw: Any, dim: int, k: int) -> TaskSpec:
     else:
         raise UserError(f"{V.where}: task.goal is missing: expected [task.goal] and/or "
                         "task.goal_contacts")
-    return TaskSpec(kind=kind, start=start, goal=goal, goal_contacts=gc)
+    return TaskSpec(kind=kind, start=start, goal=goal, goal_contacts=gc, planner=planner)
 
 
 def _unique(V: _V, key: str, names: list[str]) -> None:
@@ -898,6 +908,8 @@ def scene_to_toml(s: Scene) -> str:
             L += [f"palm_position = {_toml_value(s.robot.palm_position)}",
                   f"palm_quaternion = {_toml_value(s.robot.palm_quaternion)}"]
     L += ["", "[task]", f"kind = {_toml_value(s.task.kind)}"]
+    if s.task.planner != "auto":
+        L.append(f"planner = {_toml_value(s.task.planner)}")
     if s.task.goal_contacts is not None:
         L.append("goal_contacts = "
                  + _toml_value([_vec(s, p) for p in s.task.goal_contacts]))

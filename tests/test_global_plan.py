@@ -137,7 +137,73 @@ def _check_plan(gplan, obstacle: str | None):
     # the heuristic never overestimates: the executed motion is at least the start-goal metric
     gp = G.GlobalPlanner(gplan.scene)
     assert gp.heuristic(gp.start) <= gplan.terms["motion_length"] + 1e-9
+    _check_margin_and_transfers(d)
     return d
+
+
+def _in_margin_cone(f, n, mu, margin=0.9, tol=1e-7):
+    """|f_t| <= margin mu f_n (+ tol N)."""
+    f, n = np.asarray(f, float), np.asarray(n, float)
+    fn = float(f @ n)
+    return float(np.linalg.norm(f - fn * n)) <= margin * mu * fn + tol
+
+
+def _check_margin_and_transfers(d: dict) -> None:
+    """Forces inside 0.9 mu (the friction margin) for agents and obstacle contacts; load
+    changes only in static phases: an agent's contact flag changes only while nothing moves,
+    and a moving object has no obstacle load at either end of the phase."""
+    ph = d["phases"]
+    for p in ph:
+        for a in p["agents"]:
+            if a["in_contact"]:
+                assert _in_margin_cone(a["force"], a["normal"], a["mu"])
+        for c in p["obstacle_contacts"]:
+            assert _in_margin_cone(c["force"], c["normal"], c["mu"])
+    for j in range(1, len(ph)):
+        a, b = ph[j - 1], ph[j]
+        moved_obj = not (np.allclose(a["object_pose"]["position"], b["object_pose"]["position"])
+                         and np.allclose(a["object_pose"]["quaternion"],
+                                         b["object_pose"]["quaternion"]))
+        for x, y in zip(a["agents"], b["agents"], strict=True):
+            if x["in_contact"] != y["in_contact"]:
+                assert not moved_obj
+                assert np.allclose(x["fingertip_center"], y["fingertip_center"], atol=1e-12)
+        if moved_obj:
+            for p in (a, b):
+                assert all(np.linalg.norm(c["force"]) < 1e-9 for c in p["obstacle_contacts"])
+
+
+def test_task_planner_key(tmp_path):
+    """[task] planner picks what `jaxdex plan --planner auto` runs; an option overrides it."""
+    import tomllib
+
+    from jaxdex.errors import UserError
+    from jaxdex.scene import parse_scene, scene_to_toml
+
+    data = tomllib.loads((SCENES / "box_3f_rotate.toml").read_text())
+    assert G.choose_planner("auto", parse_scene(data, "x")) == "local"  # needs_global: no
+    data["task"]["planner"] = "global"
+    scene = parse_scene(data, "x")
+    assert scene.task.planner == "global"
+    assert G.choose_planner("auto", scene) == "global"
+    assert G.choose_planner("local", scene) == "local"
+    assert tomllib.loads(scene_to_toml(scene))["task"]["planner"] == "global"
+    data["task"]["planner"] = "astar"
+    with pytest.raises(UserError, match="task.planner"):
+        parse_scene(data, "x")
+    scene = load_scene(SCENES / "relocation_gait.toml")
+    assert scene.task.planner == "global"
+    data = tomllib.loads((SCENES / "relocation_gait.toml").read_text())
+    del data["task"]["planner"]
+    assert G.choose_planner("auto", parse_scene(data, "x")) == "global"  # needs_global
+    data["task"]["planner"] = "local"
+    assert G.choose_planner("auto", parse_scene(data, "x")) == "local"
+    bad = tmp_path / "bad.toml"
+    bad.write_text((SCENES / "box_3f_rotate.toml").read_text().replace(
+        "[task]", '[task]\nplanner = "fast"'))
+    r = subprocess.run([sys.executable, "-m", "jaxdex.cli", "plan", str(bad), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "task.planner" in r.stderr
 
 
 def test_planar_wall_uses_the_wall():
