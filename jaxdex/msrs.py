@@ -12,7 +12,7 @@ The limits rest on rigorous per-cell derivative bounds (no sampled repair step);
 
 Precision: the kernels run in float64 inside a local ``jax.enable_x64(True)`` context;
 the global flag is not touched. Padding (so that few shapes are compiled): paths are
-padded with zero-length cells at the end to the next power of two >= 32 cells, and
+padded with zero-length cells at the end to a multiple of 16 cells (at least 32), and
 with zero joints (unit limits, no constraint) to the next power of two >= 8 joints;
 ``plan_batch`` pads a list of paths (same number of joints) to one size and vmaps the
 kernel over them.
@@ -162,14 +162,16 @@ class Trajectory:
 # ------------------------------------------------------------ kernel calls
 
 
-def bucket(n: int, least: int = 32) -> int:
-    """Padded size: next power of two >= max(n, least)."""
-    return max(least, 1 << (int(n) - 1).bit_length())
+def bucket(n: int, least: int = 32, step: int = 16) -> int:
+    """Padded size: max(n, least) rounded up to a multiple of step (the scans cost per
+    padded cell, so a 76-cell path runs 80 cells, not 128)."""
+    n = max(int(n), least)
+    return -(-n // step) * step
 
 
 def joint_bucket(d: int) -> int:
     """Padded joint count (extra joints have zero path derivatives and unit limits)."""
-    return bucket(d, 8)
+    return max(8, 1 << (int(d) - 1).bit_length())
 
 
 def pad_limits(lim: np.ndarray, d: int) -> np.ndarray:

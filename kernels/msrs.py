@@ -55,6 +55,7 @@ from jax import Array
 
 BIG = 1e9
 TINY = 1e-12
+UNROLL = 1  # scan unroll factor (static)
 
 
 class MSRSParams(NamedTuple):
@@ -274,10 +275,11 @@ def node_speeds(h: Array, lim: Limits, top: Array, ncap: Array, w0: Array) -> Ar
         return wn, wn
 
     w_start = jnp.minimum(w0, ncap[0])
-    _, wf = jax.lax.scan(step, w_start, (h, lim.Au, lim.Ju, top, ncap[1:]))
+    _, wf = jax.lax.scan(step, w_start, (h, lim.Au, lim.Ju, top, ncap[1:]), unroll=UNROLL)
     wf = jnp.concatenate([w_start[None], wf])
     end = jnp.zeros((), h.dtype)
-    _, wb = jax.lax.scan(step, end, (h, lim.Ad, lim.Jd, top, wf[:-1]), reverse=True)
+    _, wb = jax.lax.scan(step, end, (h, lim.Ad, lim.Jd, top, wf[:-1]), reverse=True,
+                         unroll=UNROLL)
     return jnp.concatenate([wb, end[None]])
 
 
@@ -382,7 +384,7 @@ def _merge_scan(w: Array, cl: CellLimits, t: Array, stops: Array, lims: tuple, c
 
     first = (cl.B[0], cl.h[0], t[0], w[0], dirs[0])
     xs = (cl.B[1:], cl.h[1:], t[1:], w[1:-1], w[2:], dirs[1:], stops[1:-1])
-    _, flags = jax.lax.scan(body, first, xs)
+    _, flags = jax.lax.scan(body, first, xs, unroll=UNROLL)
     return jnp.concatenate([jnp.ones((1,), bool), flags])
 
 
