@@ -174,6 +174,10 @@ class GlobalOptions:
     (``jaxdex.local_plan.plan``, ``anneal_chains`` x ``anneal_steps``, ``anneal_phases``
     phases per edge, None = the scene's) whose agents roll / slide; its final contacts
     become new candidates (chained edges). All annealed edges share one compiled kernel.
+    anneal_batch: the annealed edges of one expansion are solved in ONE vmapped annealing
+    call (:meth:`GlobalPlanner.annealed_edges`: the per-edge problems stacked along a
+    leading axis, the batch padded to a power of two so few shapes compile; same keys
+    and result as one ``local_plan.plan`` per edge); False: one call per edge.
     mu_margin: friction margin of the exact force solves: every contact of a state (all
     resting: agents and pseudo-agents) uses mu * mu_margin (``jaxdex.problem.MU_MARGIN``,
     as the local planner's rolling / resting contacts), so planned forces keep a slip
@@ -209,6 +213,7 @@ class GlobalOptions:
     anneal_phases: int | None = 8
     mu_margin: float = MU_MARGIN
     load_transfer: bool = True
+    anneal_batch: bool = True
 
 
 @dataclass
@@ -751,19 +756,34 @@ class GlobalPlanner:
         return len(self.cand) - 1
 
     def annealed_edge(self, a: Pose, b: Pose, contacts: tuple) -> tuple | None:
-        """Local plan a -> b from the grasp ``contacts`` with rolling / sliding (annealing,
-        then the exact Clarabel re-check of ``local_plan``): (phases, new contacts) or None.
-        Only in the air (no obstacle contact at either end: no pseudo-agents here)."""
-        import jax
-        import jax.numpy as jnp
-
+        """Local plan a -> b from the grasp ``contacts`` with rolling / sliding (one
+        ``local_plan.plan`` call: annealing, then the exact Clarabel re-check):
+        (phases, new contacts) or None. Only in the air (no pseudo-agents here)."""
         from jaxdex import local_plan
-        from jaxdex.problem import build_problem
 
         if self.touching(a) or self.touching(b):
             return None
         t0 = time.perf_counter()
         self.stats["annealed_tried"] += 1
+        sub, prob = self._edge_problem(a, b, contacts)
+        lp = local_plan.plan(sub, chains=int(self.opt.anneal_chains),
+                             steps=int(self.opt.anneal_steps),
+                             seed=self.seed * 1000 + self.stats["annealed_tried"], problem=prob)
+        self.stats["anneal_s"] += time.perf_counter() - t0
+        self.stats["anneal_compile_s"] = self.stats.get("anneal_compile_s", 0.0) + float(
+            lp.stats.get("compile_s", 0.0))
+        self.stats["anneal_run_s"] = self.stats.get("anneal_run_s", 0.0) + float(
+            lp.stats.get("run_s", 0.0))
+        self.stats["anneal_batches"] = self.stats.get("anneal_batches", 0) + 1
+        return self._edge_result(b, lp)
+
+    def _edge_problem(self, a: Pose, b: Pose, contacts: tuple) -> tuple[Any, Any]:
+        """(scene copy with the node's contacts, local-plan Problem) of the edge a -> b."""
+        import jax
+        import jax.numpy as jnp
+
+        from jaxdex.problem import build_problem
+
         sc = self.scene
         agents = tuple(replace(ag, contact=self.cand[c].copy())
                        for ag, c in zip(sc.agents, contacts, strict=True))
@@ -772,13 +792,10 @@ class GlobalPlanner:
         sub = replace(sc, agents=agents, task=replace(sc.task, goal_contacts=None), planner=ps)
         x64 = bool(jax.config.jax_enable_x64)
         dtype = jnp.float64 if (self.dim == 2 and x64) else jnp.float32
-        prob = build_problem(sub, dtype=dtype, start=a, goal=b, margin=self.margin)
-        lp = local_plan.plan(sub, chains=int(self.opt.anneal_chains),
-                             steps=int(self.opt.anneal_steps),
-                             seed=self.seed * 1000 + self.stats["annealed_tried"], problem=prob)
-        self.stats["anneal_s"] += time.perf_counter() - t0
-        self.stats["anneal_compile_s"] = self.stats.get("anneal_compile_s", 0.0) + float(
-            lp.stats.get("compile_s", 0.0))
+        return sub, build_problem(sub, dtype=dtype, start=a, goal=b, margin=self.margin)
+
+    def _edge_result(self, b: Pose, lp: Any) -> tuple | None:
+        """(phases, new contacts) of a feasible local plan ``lp`` ending at node b."""
         if not lp.feasible:
             return None
         new = tuple(self.add_candidate(b.body(lp.contact_point[-1, i])) for i in range(self.k))
@@ -800,6 +817,50 @@ class GlobalPlanner:
         phases[-1]["pose"] = b  # the lattice node (lerp/slerp end equals b up to rounding)
         self.stats["annealed_ok"] += 1
         return phases, new
+
+    def annealed_edges(self, a: Pose, bs: list[Pose], contacts: tuple) -> list:
+        """Local plans a -> b for every b in ``bs`` from the grasp ``contacts`` in ONE
+        batched annealing call (vmap over the edges' stacked problem arrays, B edges x
+        ``anneal_chains`` chains), then the exact Clarabel re-check of each edge's best
+        distinct V (as ``local_plan.plan``); per edge (phases, new contacts) or None.
+        Edge e uses the seed of the e-th annealed edge of the search, so the result equals
+        :meth:`annealed_edge` one at a time."""
+        import jax
+
+        from jaxdex.local_plan import _breakdown_fn, _candidates, exact_phases
+
+        t0 = time.perf_counter()
+        B = len(bs)
+        probs = [self._edge_problem(a, b, contacts)[1] for b in bs]
+        st = probs[0].static
+        if any(p.static != st for p in probs):
+            raise ValueError("annealed_edges: edges with different static shapes")
+        seeds = [self.seed * 1000 + self.stats["annealed_tried"] + 1 + e for e in range(B)]
+        self.stats["annealed_tried"] += B
+        Bp = 1 << (B - 1).bit_length()  # pad to a power of two: few compiled shapes
+        pad = [probs[-1]] * (Bp - B)
+        arrs = jax.tree.map(lambda *x: np.stack([np.asarray(v) for v in x]),
+                            *[p.arrays for p in probs + pad])
+        keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in seeds + seeds[-1:] * (Bp - B)])
+        steps, chains = int(self.opt.anneal_steps), int(self.opt.anneal_chains)
+        chunk = min(100, steps)
+        init, run, compile_s = _batched_anneal(st, chains, steps, chunk, keys, arrs)
+        self.stats["anneal_compile_s"] = self.stats.get("anneal_compile_s", 0.0) + compile_s
+        t1 = time.perf_counter()
+        k_run, state = init(keys, arrs)
+        for _ in range(-(-steps // chunk)):
+            state = run(k_run, state, arrs)
+        jax.block_until_ready(state.best_energy)
+        t2 = time.perf_counter()
+        out = []
+        for e, (b, prob) in enumerate(zip(bs, probs, strict=True)):
+            se = jax.tree.map(lambda x, e=e: np.asarray(x[e]), state)
+            out.append(self._edge_result(b, _finish(prob, se, _breakdown_fn, _candidates,
+                                                    exact_phases)))
+        self.stats["anneal_s"] += time.perf_counter() - t0
+        self.stats["anneal_run_s"] = self.stats.get("anneal_run_s", 0.0) + t2 - t1
+        self.stats["anneal_batches"] = self.stats.get("anneal_batches", 0) + 1
+        return out
 
     def _phase(self, pose: Pose, contacts: tuple, ev: _Eval, modes: list[str],
                active: np.ndarray | None = None, centers: np.ndarray | None = None) -> dict:
@@ -1037,15 +1098,25 @@ class GlobalPlanner:
             if 0 < self.metric(pose, self.goal) <= snap:
                 targets.append(self.goal)
             h0 = self.heuristic(pose)
+            carried, anneal, seen = [], [], set()
             for b in targets:
-                if b is None:
+                if b is None or b.key() in seen:
                     continue
-                phases, cb = self.motion_edge(pose, b, cs), cs
-                if (phases is None and self.stats["annealed_tried"] < o.anneal_edges
-                        and self.heuristic(b) < h0 - 1e-9 and self._clear_path(pose, b)):
-                    got = self.annealed_edge(pose, b, cs)  # roll / slide instead of carrying
-                    if got is not None:
-                        phases, cb = got
+                seen.add(b.key())
+                phases = self.motion_edge(pose, b, cs)
+                if (phases is None and self.stats["annealed_tried"] + len(anneal)
+                        < o.anneal_edges and self.heuristic(b) < h0 - 1e-9
+                        and self._clear_path(pose, b) and not self.touching(pose)
+                        and not self.touching(b)):
+                    anneal.append(b)  # roll / slide instead of carrying
+                    continue
+                carried.append((b, phases, cs))
+            if anneal:  # all of this node's annealed edges in one batched call
+                got = (self.annealed_edges(pose, anneal, cs) if o.anneal_batch
+                       else [self.annealed_edge(pose, b, cs) for b in anneal])
+                for b, res in zip(anneal, got, strict=True):
+                    carried.append((b, *(res if res is not None else (None, cs))))
+            for b, phases, cb in carried:
                 if phases is None:
                     self.stats["pruned"] += 1
                     continue
@@ -1073,6 +1144,107 @@ class GlobalPlanner:
                     counter += 1
         self.stats["search_s"] = time.perf_counter() - t0
         return None, "search space exhausted: no plan on this lattice"
+
+
+# ----------------------------------------------------------------------------- batched edges
+
+_BATCHED: dict = {}
+
+
+def _batched_anneal(static: Any, chains: int, steps: int, chunk: int, keys: Any,
+                    arrs: Any) -> tuple:
+    """Compiled (init, run, compile_s) of ``chains`` annealing chains per edge, vmapped
+    over the B edges of ``keys`` (B, 2) and ``arrs`` (ProblemArrays stacked, leading B).
+
+    init(keys, arrs) -> (k_run (B, 2), ChainState with leading (B, chains)); run(k_run,
+    state, arrs) -> state after ``chunk`` more steps. The keys follow
+    ``kernels.anneal.run`` (split into init and run keys; step t uses ``fold_in(k_run,
+    t)``) and the schedule is ``local_plan.default_schedule(steps)``, so edge e equals
+    ``local_plan.plan(..., seed=s_e, steps=steps, chains=chains)``. Compiled once per
+    (static, chains, steps, chunk, B); compile_s is 0 when cached.
+    """
+    import jax
+
+    key = (static, chains, steps, chunk, int(keys.shape[0]), str(jax.typeof(keys)))
+    if key in _BATCHED:
+        return (*_BATCHED[key], 0.0)
+    from jax.tree_util import Partial
+
+    from jaxdex.kernels import anneal
+    from jaxdex.kernels import energy as ken
+    from jaxdex.local_plan import default_schedule
+
+    params = anneal.AnnealParams(default_schedule(steps), 10.0)
+    fn = ken.make_energy_fn(static, None).func
+
+    def init_one(k, arr):
+        k_init, k_run = jax.random.split(k)
+        st = anneal.init(k_init, Partial(fn, arr), static.n, static.k, static.n_symbols,
+                         chains, params, aux0=ken.empty_cache(static, arr))
+        return k_run, st
+
+    def run_one(k_run, st, arr):
+        return anneal.run_chunk(k_run, st, params, chunk, energy_fn=Partial(fn, arr),
+                                n_symbols=static.n_symbols, max_steps=steps)[0]
+
+    t0 = time.perf_counter()
+    init = jax.jit(jax.vmap(init_one)).lower(keys, arrs).compile()
+    k_run, st0 = jax.eval_shape(jax.vmap(init_one), keys, arrs)
+    run = jax.jit(jax.vmap(run_one)).lower(k_run, st0, arrs).compile()
+    if len(_BATCHED) > 16:
+        _BATCHED.clear()
+    _BATCHED[key] = (init, run)
+    return init, run, time.perf_counter() - t0
+
+
+@dataclass(frozen=True)
+class _EdgePlan:
+    """The fields of ``local_plan.Plan`` that an annealed edge uses (numpy)."""
+
+    feasible: bool
+    modes: np.ndarray
+    object_position: np.ndarray
+    object_quaternion: np.ndarray
+    contact_point: np.ndarray
+    normal: np.ndarray
+    tip_center: np.ndarray
+    forces: np.ndarray
+    phase_ok: np.ndarray
+
+
+def _finish(problem: Any, state: Any, breakdown_fn: Any, candidates: Any,
+            exact_phases: Any, top: int = 16) -> _EdgePlan:
+    """The exact re-check of ``local_plan.plan`` on one edge's final chain state: the
+    ``top`` best distinct V in energy order, the first whose every phase has no collision,
+    no workspace excess and exact (Clarabel) equilibrium; else the best one, infeasible."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxdex.local_plan import geometry_fields
+
+    st, arr = problem.static, problem.arrays
+    cands = candidates(state, top)
+    Vs = np.stack([v for _, v in cands])
+    bds = jax.tree.map(np.asarray, breakdown_fn(st)(arr, jnp.asarray(Vs)))
+    chosen = None
+    for ci in range(len(cands)):
+        bd = {k: v[ci] for k, v in bds.items()}
+        ok_geom = ~bd["collision"] & (bd["workspace"] == 0)
+        if not ok_geom[1:].all() and chosen is not None:
+            continue
+        feas, forces, _, _ = exact_phases(problem, bd)
+        phase_ok = ok_geom & feas
+        goal_ok = bool(np.all(bd["goal"] <= float(arr.goal_tol)))
+        item = (ci, bd, forces, phase_ok, bool(phase_ok.all() and goal_ok))
+        if chosen is None or item[-1]:
+            chosen = item
+        if item[-1]:
+            break
+    ci, bd, forces, phase_ok, ok = chosen
+    g = geometry_fields(arr, bd)
+    return _EdgePlan(ok, np.asarray(st.symbols, dtype=object)[Vs[ci]], g["object_position"],
+                     g["object_quaternion"], g["contact_point"], g["normal"], g["tip_center"],
+                     forces, phase_ok)
 
 
 # ----------------------------------------------------------------------------- public API
