@@ -1,19 +1,29 @@
 """Global planner: solved / physically valid over seeds, search time and size, ablations.
 
-    .venv/bin/python benchmarks/global_plan.py           # gait and wall 10 seeds, table 3
+    .venv/bin/python benchmarks/global_plan.py           # gait, wall, table 10 seeds
     .venv/bin/python benchmarks/global_plan.py --quick   # 1 seed of gait and wall, ablations
     .venv/bin/python benchmarks/global_plan.py --seeds 2 --scenes box_3f_rotate,sphere_3f_roll \
         --stem global_plan.annealed   # the scenes that need annealed (rolling) edges
     .venv/bin/python benchmarks/global_plan.py --seeds 10 --scenes table_pseudo_agent \
         --no-ablations --stem global_plan.table10   # the acceptance count for the table
+    .venv/bin/python benchmarks/global_plan.py --anneal-batch 4   # batched vs one at a time
 
 Every run is ``jaxdex.global_plan.plan(scene, seed=s)`` (A*, relocation, pseudo-agents,
 annealed motion edges when carried ones find no plan, default options, 600 s limit);
-"valid" = ``jaxdex.validate`` passes on the plan.json dict. box_3f_rotate needs annealed
+"valid" = ``jaxdex.validate`` passes on the plan.json dict; "check" = the physics check
+``jaxdex check DIR --backend mujoco --randomise 0`` (C MuJoCo, nominal mass and friction,
+default tolerances 5 mm / 3 deg) passes on the run directory that ``jaxdex plan`` would
+write (scene.toml, plan.json, trajectory.csv from ``cmd_plan.timing_step``); "unsupported":
+the check cannot model the object shape (2D rectangles). box_3f_rotate needs annealed
 edges (rolling / sliding); its ablation "carried_only" (anneal_edges = 0) must fail.
 Ablations (one seed each): relocation off on relocation_gait, obstacles ignored as contacts
 on table_pseudo_agent and planar_wall; both must be reported unsolvable. Writes
 benchmarks/results/global_plan.csv (one row per run) and global_plan.md (summary).
+
+``--anneal-batch B``: B annealed edges from the start of box_3f_rotate (alternately one
+rotation step each way; default 128 chains x 300 steps, 8 phases) solved in one batched
+call (``GlobalPlanner.annealed_edges``) and one at a time (``annealed_edge``); compile and
+steady-state annealing time apart; writes global_plan.anneal_batch.csv / .md.
 """
 
 from __future__ import annotations
@@ -30,7 +40,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
-FULL_SEEDS = {"relocation_gait": 10, "planar_wall": 10, "table_pseudo_agent": 3,
+FULL_SEEDS = {"relocation_gait": 10, "planar_wall": 10, "table_pseudo_agent": 10,
               "box_3f_rotate": 1, "sphere_3f_roll": 1}
 # ablations with carried edges only (anneal_edges=0): with annealed edges each would spend
 # its anneal_edges budget of local plans before reporting unsolvable (minutes on 2 cores)
@@ -42,10 +52,38 @@ ABLATIONS = [("relocation_gait", "no_relocation", {"relocation": False, "anneal_
              ("box_3f_rotate", "carried_only", {"anneal_edges": 0})]
 FIELDS = ["scene", "variant", "seed", "solved", "valid", "wall_s", "expansions",
           "force_solves", "relocations", "relocations_on_obstacle", "phases",
-          "motion_length", "annealed_tried", "annealed_edges", "anneal_s", "reason"]
+          "motion_length", "annealed_tried", "annealed_edges", "anneal_s", "check",
+          "check_pos_mm", "check_ang_deg", "check_s", "reason"]
 
 
-def run_one(scene_name: str, variant: str, seed: int, overrides: dict) -> dict:
+def physics_check(scene_name: str, d: dict) -> tuple[str, float, float, float]:
+    """("pass" | "fail" | "unsupported" | "no trajectory", pos err mm, ang err deg, s) of
+    ``jaxdex check --backend mujoco --randomise 0`` on the run directory of plan dict d."""
+    import tempfile
+
+    from jaxdex import mjcheck
+    from jaxdex.cmd_plan import timing_step
+    from jaxdex.planjson import write_plan
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        (out / "scene.toml").write_text(
+            (ROOT / "configs" / "scenes" / f"{scene_name}.toml").read_text())
+        write_plan(out / "plan.json", d)
+        _, err = timing_step(out, d)
+        if err is not None:
+            return "no trajectory", float("nan"), float("nan"), 0.0
+        v = mjcheck.check_run(out, mjcheck.check_config(backend="mujoco", randomise=0))
+    if not v.get("supported", True):
+        return "unsupported", float("nan"), float("nan"), time.perf_counter() - t0
+    pe, ae = v.get("nominal_pos_error"), v.get("nominal_ang_error_deg")
+    return ("pass" if v["pass"] else "fail", float("inf") if pe is None else 1e3 * pe,
+            float("inf") if ae is None else ae, time.perf_counter() - t0)
+
+
+def run_one(scene_name: str, variant: str, seed: int, overrides: dict,
+            check: bool = True) -> dict:
     from jaxdex import global_plan as G
     from jaxdex.planjson import plan_to_dict
     from jaxdex.scene import load_scene
@@ -55,7 +93,10 @@ def run_one(scene_name: str, variant: str, seed: int, overrides: dict) -> dict:
     t0 = time.perf_counter()
     gp = G.plan(scene, seed=seed, **overrides)
     wall = time.perf_counter() - t0
-    valid = bool(validate(plan_to_dict(gp))["pass"]) if gp.feasible else False
+    d = plan_to_dict(gp)
+    valid = bool(validate(d)["pass"]) if gp.feasible else False
+    chk, pe, ae, cs = (physics_check(scene_name, d) if check and gp.feasible
+                       else ("-", float("nan"), float("nan"), 0.0))
     return {
         "scene": scene_name, "variant": variant, "seed": seed, "solved": bool(gp.feasible),
         "valid": valid, "wall_s": round(wall, 3), "expansions": gp.stats["expansions"],
@@ -64,8 +105,62 @@ def run_one(scene_name: str, variant: str, seed: int, overrides: dict) -> dict:
         "phases": len(gp.times), "motion_length": round(gp.terms["motion_length"], 5),
         "annealed_tried": gp.stats["annealed_tried"],
         "annealed_edges": sum(s["edge"] == "annealed" for s in gp.subgoals),
-        "anneal_s": round(gp.stats["anneal_s"], 2), "reason": gp.reason,
+        "anneal_s": round(gp.stats["anneal_s"], 2), "check": chk,
+        "check_pos_mm": round(pe, 3), "check_ang_deg": round(ae, 3), "check_s": round(cs, 1),
+        "reason": gp.reason,
     }
+
+
+def anneal_batch(B: int) -> int:
+    """Batched vs one-at-a-time annealed edges (see the module docstring)."""
+    from jaxdex import global_plan as G
+    from jaxdex.jaxsetup import enable_compilation_cache
+    from jaxdex.scene import load_scene
+
+    enable_compilation_cache()
+    scene = load_scene(ROOT / "configs" / "scenes" / "box_3f_rotate.toml")
+    rows = []
+    for mode in ("batched", "one_at_a_time"):
+        gp = G.GlobalPlanner(scene, G.GlobalOptions())
+        bs = [gp._move(gp.start, ("rot", 1 if e % 2 == 0 else -1)) for e in range(B)]
+        t0 = time.perf_counter()
+        res = (gp.annealed_edges(gp.start, bs, (0, 1, 2)) if mode == "batched"
+               else [gp.annealed_edge(gp.start, b, (0, 1, 2)) for b in bs])
+        wall = time.perf_counter() - t0
+        st = gp.stats
+        rows.append({"mode": mode, "edges": B, "chains": gp.opt.anneal_chains,
+                     "steps": gp.opt.anneal_steps, "phases": gp.opt.anneal_phases,
+                     "wall_s": round(wall, 2),
+                     "compile_s": round(st.get("anneal_compile_s", 0.0), 2),
+                     "anneal_run_s": round(st.get("anneal_run_s", 0.0), 2),
+                     "calls": st.get("anneal_batches", 0),
+                     "feasible": sum(r is not None for r in res)})
+        print(rows[-1], flush=True)
+    stem = "global_plan.anneal_batch"
+    with open(RESULTS / f"{stem}.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    b, s = rows
+    load = os.getloadavg()[0]
+    lines = ["# Annealed edges: one batched call vs one call per edge", "",
+             f"Date {datetime.now(UTC):%Y-%m-%d %H:%M} UTC; {os.cpu_count()} cores, load average "
+             f"{load:.1f} at the end (SHARED machine). Command: `.venv/bin/python "
+             f"benchmarks/global_plan.py --anneal-batch {B}`. box_3f_rotate, {B} edges from the "
+             "start; anneal_run_s = annealing chunks only (steady state, compile excluded).", "",
+             "| mode | edges | chains x steps | calls | compile s | anneal run s | wall s | "
+             "feasible |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['mode']} | {r['edges']} | {r['chains']} x {r['steps']} | "
+                     f"{r['calls']} | {r['compile_s']} | {r['anneal_run_s']} | {r['wall_s']} | "
+                     f"{r['feasible']} |")
+    sp = s["anneal_run_s"] / max(b["anneal_run_s"], 1e-9)
+    lines += ["", f"Steady-state speed-up of the batched call: {sp:.2f}x (anneal run s, one at "
+              f"a time / batched); wall incl. compile and exact checks: "
+              f"{s['wall_s'] / max(b['wall_s'], 1e-9):.2f}x.", ""]
+    (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
 
 
 def main() -> int:
@@ -75,7 +170,13 @@ def main() -> int:
     ap.add_argument("--scenes", type=str, default=None, help="comma list")
     ap.add_argument("--no-ablations", action="store_true")
     ap.add_argument("--stem", default=None, help="result file stem (default global_plan)")
+    ap.add_argument("--no-check", action="store_true", help="skip the physics check")
+    ap.add_argument("--anneal-batch", type=int, default=None, metavar="B",
+                    help="only the batched-vs-sequential annealed edge timing with B edges")
     args = ap.parse_args()
+    if args.anneal_batch:
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        return anneal_batch(args.anneal_batch)
     seeds = dict(FULL_SEEDS)
     if args.quick:
         seeds = {"relocation_gait": 1, "planar_wall": 1, "table_pseudo_agent": 0,
@@ -87,13 +188,13 @@ def main() -> int:
     rows = []
     for name, n in seeds.items():
         for s in range(n):
-            rows.append(run_one(name, "full", s, {}))
+            rows.append(run_one(name, "full", s, {}, check=not args.no_check))
             print(rows[-1], flush=True)
     if not args.no_ablations:
         for name, variant, ov in ABLATIONS:
             if args.scenes and name not in args.scenes.split(","):
                 continue
-            rows.append(run_one(name, variant, 0, ov))
+            rows.append(run_one(name, variant, 0, ov, check=False))
             print(rows[-1], flush=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
     stem = args.stem or ("global_plan.quick" if args.quick else "global_plan")
@@ -108,17 +209,30 @@ def main() -> int:
         f"{os.cpu_count()} cores, load average {load:.1f} at the end "
         "(a SHARED machine while other engineers worked: times are noisy upper bounds).",
         f"Command: `.venv/bin/python benchmarks/global_plan.py{' --quick' if args.quick else ''}`"
-        ". Solved = a plan reaching the goal; valid = `jaxdex.validate` passes on plan.json.",
-        "", "| scene | variant | runs | solved | valid | median s | max s | median expansions "
+        ". Solved = a plan reaching the goal; valid = `jaxdex.validate` passes on plan.json; "
+        "check = `jaxdex check --backend mujoco --randomise 0` passes (nominal; of the solved "
+        "runs; rectangles are not supported by the check); worst = largest nominal pose "
+        "error over the solved runs.",
+        "", "| scene | variant | runs | solved | valid | check pass | check worst mm / deg "
+        "| median s | max s | median expansions "
         "| median relocations (on obstacle) | median annealed edges (tried) | median anneal s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|"]
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     keys = sorted({(r["scene"], r["variant"]) for r in rows}, key=lambda k: (k[1] != "full", k))
     for sc, var in keys:
         rr = [r for r in rows if r["scene"] == sc and r["variant"] == var]
         t = np.array([r["wall_s"] for r in rr])
+        ck = [r for r in rr if r["check"] in ("pass", "fail")]
+        if ck:
+            chk = f"{sum(r['check'] == 'pass' for r in ck)}/{len(ck)}"
+            worst = (f"{max(r['check_pos_mm'] for r in ck):.3g} / "
+                     f"{max(r['check_ang_deg'] for r in ck):.3g}")
+        else:
+            chk = "unsupported" if any(r["check"] == "unsupported" for r in rr) else "-"
+            worst = "-"
         lines.append(
             f"| {sc} | {var} | {len(rr)} | {sum(r['solved'] for r in rr)} | "
-            f"{sum(r['valid'] for r in rr)} | {np.median(t):.1f} | {t.max():.1f} | "
+            f"{sum(r['valid'] for r in rr)} | {chk} | {worst} | {np.median(t):.1f} | "
+            f"{t.max():.1f} | "
             f"{np.median([r['expansions'] for r in rr]):.0f} | "
             f"{np.median([r['relocations'] for r in rr]):.0f} "
             f"({np.median([r['relocations_on_obstacle'] for r in rr]):.0f}) | "
