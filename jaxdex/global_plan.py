@@ -819,12 +819,20 @@ class GlobalPlanner:
         return phases, new
 
     def annealed_edges(self, a: Pose, bs: list[Pose], contacts: tuple) -> list:
+        """:meth:`edge_plans` of the edges a -> b (b in ``bs``), each turned into
+        (phases, new contacts) or None, as :meth:`annealed_edge` one at a time."""
+        return [self._edge_result(b, lp)
+                for b, lp in zip(bs, self.edge_plans(a, bs, contacts), strict=True)]
+
+    def edge_plans(self, a: Pose, bs: list[Pose], contacts: tuple) -> list:
         """Local plans a -> b for every b in ``bs`` from the grasp ``contacts`` in ONE
         batched annealing call (vmap over the edges' stacked problem arrays, B edges x
         ``anneal_chains`` chains), then the exact Clarabel re-check of each edge's best
-        distinct V (as ``local_plan.plan``); per edge (phases, new contacts) or None.
-        Edge e uses the seed of the e-th annealed edge of the search, so the result equals
-        :meth:`annealed_edge` one at a time."""
+        distinct V (as ``local_plan.plan``). Edge e uses the seed of the e-th annealed
+        edge of the search (``seed * 1000 + count``), so edge e equals
+        ``local_plan.plan(scene, chains, steps, seed, problem)`` of that edge. Returns one
+        plan per edge with the ``local_plan.Plan`` fields feasible, modes, object_position,
+        object_quaternion, contact_point, normal, tip_center, forces, phase_ok."""
         import jax
 
         from jaxdex.local_plan import _breakdown_fn, _candidates, exact_phases
@@ -853,10 +861,9 @@ class GlobalPlanner:
         jax.block_until_ready(state.best_energy)
         t2 = time.perf_counter()
         out = []
-        for e, (b, prob) in enumerate(zip(bs, probs, strict=True)):
+        for e, prob in enumerate(probs):
             se = jax.tree.map(lambda x, e=e: np.asarray(x[e]), state)
-            out.append(self._edge_result(b, _finish(prob, se, _breakdown_fn, _candidates,
-                                                    exact_phases)))
+            out.append(_finish(prob, se, _breakdown_fn, _candidates, exact_phases))
         self.stats["anneal_s"] += time.perf_counter() - t0
         self.stats["anneal_run_s"] = self.stats.get("anneal_run_s", 0.0) + t2 - t1
         self.stats["anneal_batches"] = self.stats.get("anneal_batches", 0) + 1
