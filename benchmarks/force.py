@@ -27,22 +27,39 @@ import numpy as np
 
 KS = (2, 3, 4, 6)
 SHAPES = {3: ("sphere", "box", "cylinder", "ellipsoid"), 2: ("disk", "rectangle")}
-COLD, WARM = 20, 5
+COLD, WARM = 20, 8  # the planner's cold / warm iterations (jaxdex.problem)
 FIELDS = ["solver", "dtype", "dim", "k", "metric", "value", "batch", "iters"]
 
 
-def clarabel(pr: dict) -> tuple[np.ndarray, np.ndarray, float]:
-    """Clarabel SOCP one problem at a time: feasible, total, seconds per problem."""
-    from jaxdex.force import solve_exact
+def clarabel(pr: dict) -> tuple[np.ndarray, np.ndarray, float, float, float]:
+    """Clarabel SOCP one problem at a time: feasible, total and seconds per problem of
+    solve_exact end to end, of its set-up alone (build_exact) and of the Clarabel call alone
+    (DefaultSolver(...).solve() on the prepared matrices)."""
+    import clarabel as cl
+
+    from jaxdex.force import ExactProblem, build_exact, solve_exact
 
     n = len(pr["mu"])
     feas, tot = np.zeros(n, bool), np.zeros(n)
+    args = [(pr["points"][i], pr["normals"][i], pr["mu"][i], pr["wrench"][i]) for i in range(n)]
+    kws = [dict(com=pr["com"][i], f_min=pr["f_min"][i], cone="soc") for i in range(n)]
     t0 = time.perf_counter()
     for i in range(n):
-        r = solve_exact(pr["points"][i], pr["normals"][i], pr["mu"][i], pr["wrench"][i],
-                        com=pr["com"][i], f_min=pr["f_min"][i], cone="soc")
+        r = solve_exact(*args[i], **kws[i])
         feas[i], tot[i] = r.feasible, r.total
-    return feas, tot, (time.perf_counter() - t0) / max(n, 1)
+    e2e = (time.perf_counter() - t0) / max(n, 1)
+    settings = cl.DefaultSettings()
+    settings.verbose = False
+    t_build = t_solve = 0.0
+    for i in range(n):
+        t0 = time.perf_counter()
+        pb = build_exact(*args[i], **kws[i])
+        t1 = time.perf_counter()
+        if isinstance(pb, ExactProblem):
+            cl.DefaultSolver(pb.P, pb.q, pb.A, pb.b, pb.cones, settings).solve()
+        t_solve += time.perf_counter() - t1
+        t_build += t1 - t0
+    return feas, tot, e2e, t_build / max(n, 1), t_solve / max(n, 1)
 
 
 def accuracy(pr, feas_ref, tot_ref, res) -> dict[str, float]:
@@ -136,6 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     stamp = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     rows: list[dict] = []
     t_start = time.perf_counter()
+    load0 = os.getloadavg()
     solve = jax.jit(solve_relaxed, static_argnames=("iters", "planar"))
 
     def call(pr, dt, iters, planar, init=None):
@@ -152,11 +170,14 @@ def main(argv: list[str] | None = None) -> int:
     for dim in (3, 2):
         for k in KS:
             pr = random_problems(10 * k + dim, per, k, shapes=SHAPES[dim])
-            feas, tot, sec = clarabel(pr)
+            feas, tot, sec, s_build, s_solve = clarabel(pr)
             sets[dim, k] = (pr, feas, tot)
             add("clarabel_soc", "us_per_problem", sec * 1e6, dim=dim, k=k, batch=1)
+            add("clarabel_soc", "setup_us_per_problem", s_build * 1e6, dim=dim, k=k, batch=1)
+            add("clarabel_soc", "solver_us_per_problem", s_solve * 1e6, dim=dim, k=k, batch=1)
             add("clarabel_soc", "feasible_fraction", float(feas.mean()), dim=dim, k=k)
-            print(f"clarabel {dim}D k={k}: {sec * 1e6:.0f} us, feasible {feas.mean():.2f}",
+            print(f"clarabel {dim}D k={k}: {sec * 1e6:.0f} us end to end (set-up "
+                  f"{s_build * 1e6:.0f}, solver {s_solve * 1e6:.0f}), feasible {feas.mean():.2f}",
                   file=sys.stderr)
     padded = {dim: cat([pad(sets[dim, k][0], max(KS)) for k in KS]) for dim in (3, 2)}
     for dtn in ("float64", "float32"):
@@ -180,7 +201,16 @@ def main(argv: list[str] | None = None) -> int:
             np.abs(np.asarray(r.total, float) / t - 1)[np.asarray(r.feasible) & fe]
             for _, fe, t, r in agg
         ])
+        cv = max(r_["value"] for r_ in rows if r_["metric"] == "cone_violation_max"
+                 and r_.get("dtype") == dtn and r_["solver"] == "relaxed_cold")
+        nn = sum(r_["value"] for r_ in rows if r_["metric"] == "nan"
+                 and r_.get("dtype") == dtn and r_["solver"] == "relaxed_cold")
         for name, v in (("agreement", float(np.mean(f == fr))),
+                        ("false_feasible", int(np.sum(f & ~fr))),
+                        ("false_infeasible", int(np.sum(~f & fr))),
+                        ("total_relerr_max", float(np.max(rel))),
+                        ("cone_violation_max", float(cv)),
+                        ("nan", int(nn)),
                         ("total_relerr_median", float(np.median(rel))),
                         ("total_relerr_p99", float(np.percentile(rel, 99))),
                         ("problems", int(len(f)))):
@@ -205,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
             nrm[..., 2] = 0.0
         pert["normals"] = nrm
         pert["wrench"] = pr["wrench"] * (1 + 0.02 * rng.normal(size=pr["wrench"].shape))
-        feas_p, tot_p, _ = clarabel(pert)
+        feas_p, tot_p = clarabel(pert)[:2]
         for it in sweep_cold if dim == 3 else ():
             res = call(pr, jnp.float32, it, dim == 2)
             for name, v in accuracy(pr, feas, tot, res).items():
@@ -220,8 +250,11 @@ def main(argv: list[str] | None = None) -> int:
 
     # 3. throughput, 3D k = 3 problems repeated to the batch size, vs Clarabel on them
     pr3, _, _ = sets[3, 3]
-    clar_s = next(r["value"] for r in rows if r["metric"] == "us_per_problem" and r.get("k") == 3
-                  and r.get("dim") == 3) * 1e-6
+    def clar(metric):
+        return next(r["value"] for r in rows if r["metric"] == metric and r.get("k") == 3
+                    and r.get("dim") == 3 and r["solver"] == "clarabel_soc") * 1e-6
+
+    clar_s, clar_solver_s = clar("us_per_problem"), clar("solver_us_per_problem")
     for dtn in ("float32", "float64"):
         dt = jnp.dtype(dtn)
         for warm in (False, True):
@@ -253,9 +286,14 @@ def main(argv: list[str] | None = None) -> int:
                 add(name, "us_per_problem", sec * 1e6, **kw)
                 add(name, "problems_per_s", 1.0 / sec, **kw)
                 add(name, "speedup_vs_clarabel", clar_s / sec, **kw)
+                add(name, "speedup_vs_clarabel_solver", clar_solver_s / sec, **kw)
                 print(f"{name} {dtn} B={B} iters={its}: {sec * 1e6:.2f} us/problem "
-                      f"({clar_s / sec:.0f}x clarabel), compile {compile_s:.1f}s", file=sys.stderr)
+                      f"({clar_s / sec:.0f}x solve_exact, {clar_solver_s / sec:.0f}x Clarabel "
+                      f"call), compile {compile_s:.1f}s", file=sys.stderr)
     add("benchmark", "wall_s", time.perf_counter() - t_start)
+    load1 = os.getloadavg()
+    add("benchmark", "loadavg1_start", load0[0])
+    add("benchmark", "loadavg1_end", load1[0])
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -269,6 +307,11 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _load(rows, when) -> str:
+    v = next((r["value"] for r in rows if r["metric"] == f"loadavg1_{when}"), float("nan"))
+    return f"{v:.1f}"
+
+
 def _fmt(v) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
@@ -279,12 +322,14 @@ def write_md(path, rows, host, stamp, args, n_study) -> None:
         "# Relaxed force solve (barrier Newton) vs Clarabel",
         "",
         f"Machine: {host}; {stamp}; command: `.venv/bin/python {cmd}`.",
-        "The 2 cores were SHARED with other engineers' jobs while this ran (load average",
-        "around 10): timings are noisy and pessimistic; rerun on a quiet machine.",
+        f"Load average (1 min) {_load(rows, 'start')} at the start, {_load(rows, 'end')} at "
+        "the end (other engineers' jobs share the 2 cores: timings above a load of ~2 are "
+        "pessimistic; ratios within one run are comparable).",
         f"Study: {n_study} problems, 3D and 2D, k in {{2,3,4,6}}, seeds 10k+dim. Feasible =",
         "rel_residual = ||[sum f + w_f, (sum r x f + w_t)/L]|| / scale <= 1e-3 (scale = "
-        "||[w_f, w_t/L]|| + max f_min). Clarabel SOCP timed one at a time, Python set-up "
-        "included.",
+        "||[w_f, w_t/L]|| + max f_min). Clarabel SOCP timed one at a time: end to end "
+        "(solve_exact: set-up in Python + solver; `speedup_vs_clarabel`) and the Clarabel "
+        "call alone on prepared matrices (`speedup_vs_clarabel_solver`).",
         f"Default iterations: cold {COLD}, warm {WARM}. Errors are relative "
         "(|total/total_ref - 1|) on problems both call feasible; cone violations relative to "
         "scale.",
@@ -301,7 +346,8 @@ def write_md(path, rows, host, stamp, args, n_study) -> None:
          and r.get("dim") in (2, 3) and r["metric"] in (
              "agreement", "total_relerr_median", "total_relerr_p99")),
         ("Throughput (3D, k = 3)", lambda r: r["metric"] in (
-            "us_per_problem", "problems_per_s", "speedup_vs_clarabel", "compile_s")),
+            "us_per_problem", "problems_per_s", "speedup_vs_clarabel",
+            "speedup_vs_clarabel_solver", "compile_s") and r["solver"] != "clarabel_soc"),
         ("Clarabel", lambda r: r["solver"] == "clarabel_soc"),
     ]
     for title, pred in sections:

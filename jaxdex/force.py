@@ -61,6 +61,21 @@ class ExactResult:
     certificate: dict = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class ExactProblem:
+    """Clarabel data of one force problem (``build_exact``): min q^T x, A x + s = b, s in
+    cones; layout maps variables back to contact forces; rows are the equilibrium rows."""
+
+    P: object
+    q: np.ndarray
+    A: object
+    b: np.ndarray
+    cones: list
+    layout: list
+    rows: list
+    k: int
+
+
 def contact_frames_np(normals: np.ndarray) -> np.ndarray:
     """(k,3,3) frames with columns (t1, t2, n) for unit normals (k,3) (numpy)."""
     n = np.asarray(normals, float)
@@ -106,6 +121,36 @@ def solve_exact(
     slip: (k,3) slip directions (tangential part used; zero row = not sliding) or None.
     active: (k,) bool or None. cone: "pyramid" (LP, ``edges`` sides) or "soc".
     """
+    return solve_built(
+        build_exact(points, normals, mu, wrench, com=com, cone=cone, f_min=f_min, slip=slip,
+                    active=active, edges=edges, planar=planar),
+        settings,
+    )
+
+
+def build_exact(
+    points: np.ndarray,
+    normals: np.ndarray,
+    mu: float | np.ndarray,
+    wrench: np.ndarray,
+    *,
+    com: np.ndarray,
+    cone: str = "pyramid",
+    f_min: float | np.ndarray = 0.0,
+    slip: np.ndarray | None = None,
+    active: np.ndarray | None = None,
+    edges: int = 4,
+    planar: bool | None = None,
+) -> ExactProblem | ExactResult:
+    """Assemble the Clarabel data of one problem (``solve_exact`` without the solve).
+
+    points, normals: (k,3) world, normals into the object (need not be unit).
+    mu, f_min: scalar or (k,). wrench: (6,) external [force, torque about com]. com (3,).
+    slip: (k,3) slip directions (tangential part used; zero row = not sliding) or None.
+    active: (k,) bool or None. cone: "pyramid" (LP, ``edges`` sides) or "soc".
+    Returns an ExactProblem, or the final ExactResult when no solve is needed (invalid
+    input, every agent released).
+    """
     if cone not in ("pyramid", "soc"):
         raise ValueError(f"solve_exact: cone = {cone!r}: expected 'pyramid' or 'soc'")
     P = np.asarray(points, float).reshape(-1, 3)
@@ -138,9 +183,10 @@ def solve_exact(
     comps = [0, 2] if planar else [0, 1, 2]  # local components used (t1, [t2], n)
     neq = len(rows)
 
-    def g_col(i: int, vec_world: np.ndarray) -> np.ndarray:
-        full = np.concatenate([vec_world, np.cross(rel[i], vec_world)])
-        return full[rows]
+    def g_col(i: int, v: np.ndarray) -> np.ndarray:
+        x, y, z = rel[i]
+        full = (v[0], v[1], v[2], y * v[2] - z * v[1], z * v[0] - x * v[2], x * v[1] - y * v[0])
+        return np.array([full[r] for r in rows])
 
     # variables and constraint blocks
     cols_eq: list[np.ndarray] = []  # equilibrium column per variable
@@ -244,10 +290,21 @@ def solve_exact(
     A = sparse.csc_matrix(np.asarray(a_rows))
     b = np.asarray(b_vals, float)
     Pq = sparse.csc_matrix((nv, nv))
+    return ExactProblem(Pq, np.asarray(qv, float), A, b, cones, layout, rows, k)
+
+
+def solve_built(problem: ExactProblem | ExactResult,
+                settings: clarabel.DefaultSettings | None = None) -> ExactResult:
+    """Solve a problem assembled by ``build_exact`` with Clarabel (the solver call only)."""
+    if isinstance(problem, ExactResult):
+        return problem
     if settings is None:
         settings = clarabel.DefaultSettings()
         settings.verbose = False
-    sol = clarabel.DefaultSolver(Pq, np.asarray(qv, float), A, b, cones, settings).solve()
+    pb = problem
+    sol = clarabel.DefaultSolver(pb.P, pb.q, pb.A, pb.b, pb.cones, settings).solve()
+    k, rows, layout = pb.k, pb.rows, pb.layout
+    neq = len(rows)
     status = str(sol.status).split(".")[-1]
     z = np.asarray(sol.z, float)
     eq_dual = np.zeros(6)

@@ -12,15 +12,23 @@ for a sliding contact (slip direction s_i, kinetic friction) and {0} for a relea
 Normals point INTO the object, forces act ON the object, the wrench is the external one.
 
 Default method (``method="ipm"``): a fixed-iteration barrier Newton method, one damped
-Newton step per barrier weight (geometric from ``bar0``, or ``bar_warm`` when warm-started,
-to ``bar_end``; kept >= 10 x the equilibrium residual while that is large), infeasible
-start. Per contact, in its local frame, a 3x3 (2D: 2x2) Jacobi-scaled Cholesky block; the
-6 x 6 (2D: 3 x 3) Schur complement carries the ridge 1/``penalty``; the step is projected so
-that a full step meets the linearised equilibrium exactly, and limited to 95 % of the way
-to the cone boundary. Iterates stay strictly inside the cones. The code is scalar
-arithmetic on batch-last arrays with the static k of the call (no padding, no batched
-small matrix products), so XLA vectorises it over the batch. ``planar=True`` uses the
-3-row (fx, fy, tz) system with in-plane variables.
+Newton step per iteration, infeasible start. Cold starts put every contact on its normal
+at ``c0`` (10 x the load scale: from above, the iterates shrink quickly to a small optimum,
+while grasps whose optimum is 10-1000 x the load are not reached from below in a fixed
+budget). The barrier weight starts at ``bar0`` (``bar_warm`` when warm-started), is kept
+>= 10 x the equilibrium residual while that is large, and falls by the geometric
+schedule's ratio towards ``bar_end`` only after a full step (after a short step it is held:
+a centring step), never below 1000 eps x the force size (what the dtype can resolve). Per
+contact, in its local frame, a 3x3 (2D: 2x2) Jacobi-scaled Cholesky block; the 6 x 6
+(2D: 3 x 3) Schur complement carries the ridge 1/``penalty``; near equilibrium (normalised
+residual < 1e-2) the step is projected so that a full step meets the linearised
+equilibrium exactly (far from it, that unweighted projection jams iterates on the cone
+boundary). Steps go at most 80 % of the way to the cone boundary. The best iterate is
+kept (the feasible one of least total, else the one of least residual), then projected
+once more on the equilibrium within the cones. Iterates stay strictly inside the cones.
+The code is scalar arithmetic on batch-last arrays with the static k of the call (no
+padding, no batched small matrix products), so XLA vectorises it over the batch.
+``planar=True`` uses the 3-row (fx, fy, tz) system with in-plane variables.
 
 Gradients (both variants) come from implicit differentiation (``jax.custom_vjp``) of the
 stationarity of the penalty-barrier objective
@@ -100,6 +108,8 @@ class RelaxedParams(NamedTuple):
     bar_warm: first barrier weight of a warm-started IPM solve.
     penalty: IPM equilibrium penalty rho/2 ||G y + w||^2 (normalised units; the Newton
            systems carry the ridge 1/penalty; feasible residuals end near 1/penalty).
+    c0:    normal force of every contact at a cold IPM start (units of scale; 10: grasps
+           whose optimum is far above the load are reached from above, see module doc).
     """
 
     rho: jax.Array | float
@@ -111,6 +121,7 @@ class RelaxedParams(NamedTuple):
     bar_end: jax.Array | float
     bar_warm: jax.Array | float
     penalty: jax.Array | float = 1e6
+    c0: jax.Array | float = 10.0
 
 
 def default_params() -> RelaxedParams:
@@ -374,13 +385,14 @@ def solve_relaxed(
         init_f, rest = rest[0], rest[1:]
     if init_u is not None:
         init_u, rest = rest[0], rest[1:]
-    rho, alpha, tol, reg, eps, bar0, bar_end, bar_warm, penalty = rest
+    rho, alpha, tol, reg, eps, bar0, bar_end, bar_warm, penalty, c0 = rest
 
     eps2 = (eps * eps) if smooth else jnp.zeros_like(eps)
     if method == "ipm":
         return _ipm_solve(
-            (points, normals, mu, wrench, com, f_min, slip, active.astype(dt), penalty, eps2, reg),
-            init_f, bar0, bar_end, bar_warm, tol, eps, iters, planar, smooth, lead,
+            (points, normals, mu, wrench, com, f_min, slip, active.astype(dt), penalty, eps2, reg,
+             0.9 * tol),
+            init_f, bar0, bar_end, bar_warm, tol, eps, iters, planar, smooth, lead, c0,
         )
     if method != "admm":
         raise ValueError(f"solve_relaxed: method = {method!r}: expected 'ipm' or 'admm'")
@@ -491,8 +503,15 @@ solve_relaxed_jit = jax.jit(
 # the whole iteration is elementwise arithmetic that XLA fuses into a few vectorised
 # loops (no batched small-matrix dots, no padding: the static k of the call is used).
 
-_TAU = 0.95  # fraction of the way to the cone boundary a step may go
+_TAU = 0.8  # fraction of the way to the cone boundary a step may go
 _KAPPA = 10.0  # barrier kept >= kappa * residual while the residual is large
+_ADAPT = True  # barrier lowered by the schedule's ratio after full steps, held after short
+_ADAPT_POW = 2.0  # next bar = bar * (ratio + (1 - ratio) * (1 - alpha)^pow)
+_CORR_TH = 1e-2  # equality correction only where the normalised residual is below this
+_POLISH = 1  # final projections on the equilibrium (kept inside the cones)
+_BEST = True  # return the best iterate (feasible by objective, else by residual)
+_FLOOR_K = 1000.0  # barrier floor _FLOOR_K * eps * sum(normal forces): resolvable gap
+_GREG = 3e3  # G G^T ridge floor in units of eps (float32: ~sqrt(eps))
 
 
 class _Cfg(NamedTuple):
@@ -694,7 +713,29 @@ def _kmax(x):
     return functools.reduce(jnp.maximum, [x[i] for i in range(x.shape[0])])
 
 
-def _newton(pre, y0, bars, cpl, rho, eps2, reg, correct=True):
+def _max_step(pre, T, c, dy, q, s):
+    """Largest t (B,) keeping q = mu^2 c^2 - |T|^2 > 0 (rolling) and s = c - f_min > 0."""
+    mu2, roll, act = pre["mu"] ** 2, pre["roll"], pre["act"]
+    dT, dc = dy[:-1], dy[-1]
+    A = mu2 * dc * dc - sum(t * t for t in dT)
+    Bq = 2.0 * (mu2 * c * dc - sum(t * dt_ for t, dt_ in zip(T, dT, strict=True)))
+    C = q
+    disc = Bq * Bq - 4.0 * A * C
+    sq = jnp.sqrt(jnp.maximum(disc, 0.0))
+    qq = -0.5 * (Bq + jnp.where(Bq >= 0, sq, -sq))
+    big = jnp.full_like(A, 1e30)
+    r1 = _safe_div(qq, A)
+    r2 = _safe_div(C, qq)
+    pos1 = jnp.where((r1 > 0) & (disc >= 0), r1, big)
+    pos2 = jnp.where((r2 > 0) & (disc >= 0), r2, big)
+    lin = jnp.where(Bq < 0, C / jnp.where(Bq < 0, -Bq, 1.0), big)
+    t_q = jnp.where(A == 0, lin, jnp.minimum(pos1, pos2))
+    t_q = jnp.where(roll, t_q, big)
+    t_s = jnp.where(act & (dc < 0), s / jnp.where(dc < 0, -dc, 1.0), big)
+    return _kmin(jnp.minimum(t_q, t_s))
+
+
+def _newton(pre, y0, bars, cpl, rho, eps2, reg, correct=True, adapt=False, tol=None):
     """Penalty-barrier Newton iterations from y0 (nv,k,B); bars (T,B), cpl (T,) 0/1.
 
     Minimises, per problem, sum_i [||y_i|| - bar log(mu^2 c^2 - |t|^2) - bar log(c - f_min)]
@@ -718,17 +759,33 @@ def _newton(pre, y0, bars, cpl, rho, eps2, reg, correct=True):
     GGa = _ksum(sum(G[v][:, None] * G[v][None] for v in range(nv)))  # (m,m,B)
     GG = [[GGa[i, j] for j in range(m)] for i in range(m)]
     tr = sum(GG[i][i] for i in range(m))
-    dreg = (jnp.maximum(reg, jnp.sqrt(eps)) * tr / m + tiny)
+    dreg = (jnp.maximum(reg, _GREG * eps) * tr / m + tiny)
     for i in range(m):
         GG[i][i] = GG[i][i] + dreg
     Lg, ig = _chol_l(GG, [10.0 * eps * GG[i][i] + tiny for i in range(m)])
 
-    def body(y, xs):
-        bar, c_on = xs
+    keep_best = adapt and tol is not None
+    bar_floor = bars[-1]
+    ratios = jnp.concatenate([bars[1:] / bars[:-1], bars[-1:] / bars[-1:]], 0)
+
+    def score(Y, rn):
+        """Lower is better: feasible iterates by objective, others by residual."""
+        obj = _ksum(jnp.sqrt(sum(x * x for x in Y)))
+        return jnp.where(rn <= tol, obj, 1e20 * (1.0 + rn))
+
+    def body(carry, xs):
+        y, barc, yb, sb = carry
+        bar_s, ratio, c_on = xs
+        bar = barc if adapt else bar_s
         Y = _pull(pre, [y[v] for v in range(nv)], margin)
         T, c = Y[:-1], Y[-1]
         r = _resid(G, w, Y)
         rn = jnp.sqrt(_msum(r * r))
+        if keep_best:  # the best iterate so far (an iterate once feasible stays found)
+            sc = score(Y, rn)
+            better = sc < sb
+            yb = jnp.where(better, jnp.stack(Y), yb)
+            sb = jnp.where(better, sc, sb)
         bar = jnp.where(c_on > 0, jnp.maximum(bar, _KAPPA * rn), bar)
         # per-contact gradient and Hessian
         tl2 = sum(t * t for t in T)
@@ -780,25 +837,9 @@ def _newton(pre, y0, bars, cpl, rho, eps2, reg, correct=True):
         if correct:  # dy -= G^T (G G^T)^-1 (G dy + r): a full step then meets G y = -w
             ec = _resid(G, r, dy)
             cr = jnp.stack(_bwd_sub(Lg, ig, _fwd_sub(Lg, ig, list(ec))))
-            dy = [dy[v] - _msum(G[v] * cr[:, None]) for v in range(nv)]
-        # largest step keeping q > 0 and s > 0
-        dT, dc = dy[:-1], dy[-1]
-        A = mu2 * dc * dc - sum(t * t for t in dT)
-        Bq = 2.0 * (mu2 * c * dc - sum(t * dt_ for t, dt_ in zip(T, dT, strict=True)))
-        C = q
-        disc = Bq * Bq - 4.0 * A * C
-        sq = jnp.sqrt(jnp.maximum(disc, 0.0))
-        qq = -0.5 * (Bq + jnp.where(Bq >= 0, sq, -sq))
-        big = jnp.full_like(A, 1e30)
-        r1 = _safe_div(qq, A)
-        r2 = _safe_div(C, qq)
-        pos1 = jnp.where((r1 > 0) & (disc >= 0), r1, big)
-        pos2 = jnp.where((r2 > 0) & (disc >= 0), r2, big)
-        lin = jnp.where(Bq < 0, C / jnp.where(Bq < 0, -Bq, 1.0), big)
-        t_q = jnp.where(A == 0, lin, jnp.minimum(pos1, pos2))
-        t_q = jnp.where(roll, t_q, big)
-        t_s = jnp.where(act & (dc < 0), s / jnp.where(dc < 0, -dc, 1.0), big)
-        tmax = _kmin(jnp.minimum(t_q, t_s))  # (B,)
+            cm = rn <= _CORR_TH  # only near equilibrium (else it jams the step on a cone)
+            dy = [jnp.where(cm, dy[v] - _msum(G[v] * cr[:, None]), dy[v]) for v in range(nv)]
+        tmax = _max_step(pre, T, c, dy, q, s)  # (B,)
         ynorm = _kmax(jnp.stack([jnp.abs(v) for v in Y]).reshape(-1, mu.shape[-1]))
         dnorm = _kmax(jnp.stack([jnp.abs(v) for v in dy]).reshape(-1, mu.shape[-1]))
         tgrow = jnp.where(dnorm > 0, 10.0 * (1.0 + ynorm) / jnp.maximum(dnorm, tiny), 1.0)
@@ -806,10 +847,30 @@ def _newton(pre, y0, bars, cpl, rho, eps2, reg, correct=True):
         y_new = jnp.stack([Y[v] + alpha * dy[v] for v in range(nv)])
         ok = functools.reduce(jnp.logical_and, list(jnp.isfinite(y_new).reshape(-1, mu.shape[-1])))
         y_new = jnp.where(ok, y_new, jnp.stack(Y))
-        return y_new, None
+        # hold the barrier weight after a short step (centering), lower it after a full one
+        slow = (1.0 - jnp.where(ok, alpha, 0.0)) ** _ADAPT_POW
+        size = _ksum(jnp.abs(y_new[-1]))  # sum of normal components (B,)
+        floor = bar_floor + _FLOOR_K * eps * size  # resolvable distance to the cone boundary
+        barc = jnp.maximum(bar * (ratio + (1.0 - ratio) * slow), floor)
+        return (y_new, barc, yb, sb), None
 
-    y, _ = lax.scan(body, y0, (bars, cpl))
+    s0 = jnp.full_like(bars[0], jnp.inf)
+    (y, _, yb, sb), _ = lax.scan(body, (y0, bars[0], y0, s0), (bars, ratios, cpl))
     Y = _pull(pre, [y[v] for v in range(nv)], margin)
+    if keep_best:
+        r = _resid(G, w, Y)
+        better = sb < score(Y, jnp.sqrt(_msum(r * r)))
+        Y = [jnp.where(better, yb[v], Y[v]) for v in range(nv)]
+    if correct and _POLISH:  # final exact projection on G y = -w, kept inside the cones
+        for _ in range(_POLISH):
+            T, c = Y[:-1], Y[-1]
+            r = _resid(G, w, Y)
+            cr = jnp.stack(_bwd_sub(Lg, ig, _fwd_sub(Lg, ig, list(r))))
+            dy = [jnp.where(act, -_msum(G[v] * cr[:, None]), 0.0) for v in range(nv)]
+            q = jnp.where(roll, mu2 * c * c - sum(t * t for t in T), 1.0)
+            s = jnp.where(act, c - fm, 1.0)
+            alpha = jnp.minimum(1.0, _TAU * _max_step(pre, T, c, dy, q, s))
+            Y = _pull(pre, [Y[v] + alpha * dy[v] for v in range(nv)], margin)
     Y[-1] = jnp.where(act, jnp.maximum(Y[-1], fm), 0.0)
     return jnp.stack(Y)
 
@@ -847,7 +908,8 @@ def _ystar(cfg, theta, y0, bars, cpl):
 
 def _ystar_fwd(cfg, theta, y0, bars, cpl):
     pre = _setup(*theta[:8], cfg.planar)
-    y = _newton(pre, y0, bars, cpl, theta[8], theta[9], theta[10], not cfg.smooth)
+    y = _newton(pre, y0, bars, cpl, theta[8], theta[9], theta[10], not cfg.smooth,
+                _ADAPT and not cfg.smooth, theta[11] if _BEST else None)
     r = _resid(pre["G"], pre["w"], [y[v] for v in range(y.shape[0])])
     rn = jnp.sqrt(sum(x * x for x in r))
     bar = jnp.where(cpl[-1] > 0, jnp.maximum(bars[-1], _KAPPA * rn), bars[-1])
@@ -876,7 +938,8 @@ def _ystar_bwd(cfg, res, ybar):
 _ystar.defvjp(_ystar_fwd, _ystar_bwd)
 
 
-def _ipm_solve(theta, init_f, bar0, bar_end, bar_warm, tol, eps, iters, planar, smooth, lead):
+def _ipm_solve(theta, init_f, bar0, bar_end, bar_warm, tol, eps, iters, planar, smooth, lead,
+               c0=1.0):
     """Barrier Newton solve of flattened problems (batch-first theta); RelaxedResult."""
     cfg = _Cfg(bool(planar), bool(smooth))
     dt = theta[0].dtype
@@ -884,7 +947,7 @@ def _ipm_solve(theta, init_f, bar0, bar_end, bar_warm, tol, eps, iters, planar, 
     nv = pre0["G"].shape[0]
     act, fm, scale = pre0["act"], pre0["fm"], pre0["scale"]
     if init_f is None:
-        y0 = [jnp.zeros_like(fm)] * (nv - 1) + [fm + 1.0]
+        y0 = [jnp.zeros_like(fm)] * (nv - 1) + [fm + c0]
         start = bar0
     else:
         f = jnp.transpose(jax.lax.stop_gradient(init_f), (2, 1, 0)) / scale[None, None]
