@@ -46,6 +46,25 @@ def densify(points: np.ndarray, per_segment: int) -> np.ndarray:
     return np.concatenate([seg.reshape((-1,) + points.shape[1:]), points[-1:]], axis=0)
 
 
+def tool_quats(normals: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """Tool orientations (T, 4) [w, x, y, z] whose z axis is the contact normal (T, 3)
+    (into the object) and whose x axis follows x0 (3,) continuously (projected)."""
+    import mujoco
+
+    nz = np.asarray(normals, dtype=float)
+    nz = nz / np.linalg.norm(nz, axis=-1, keepdims=True)
+    x = np.asarray(x0, dtype=float)
+    out = np.zeros((nz.shape[0], 4))
+    for t in range(nz.shape[0]):
+        z = nz[t]
+        x = x - (x @ z) * z
+        if np.linalg.norm(x) < 1e-9:  # x0 along the normal: any perpendicular
+            x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+        x = x / np.linalg.norm(x)
+        mujoco.mju_mat2Quat(out[t], np.stack([x, np.cross(z, x), z], axis=1).ravel())
+    return out
+
+
 def _start(solver: IKSolver, target: np.ndarray, nominal: np.ndarray, quat=None) -> np.ndarray:
     """IK of the first point, the converged restart nearest a nominal configuration."""
     res = solver.solve(target[None], None if quat is None else quat[None], q0=nominal)
@@ -57,6 +76,7 @@ def arms_joint_path(
     targets: np.ndarray,
     q_start: np.ndarray | None = None,
     *,
+    quats: np.ndarray | None = None,
     max_step: float = 0.1,
     retries: int = 8,
     seed: int = 0,
@@ -65,7 +85,8 @@ def arms_joint_path(
 
     chains: one chain name per robot (e.g. ``AGENT_CHAINS["three_arms"]``). q_start
     (R, n): joints at the first point (default: IK of the first point nearest the nominal
-    elbow-up pose).
+    elbow-up pose). quats (T, R, 4): tip orientations too (pose IK; q_start is then
+    only the seed of the first point's pose IK).
     """
     targets = np.asarray(targets, dtype=float)
     out = []
@@ -76,7 +97,10 @@ def arms_joint_path(
             if q_start is None
             else np.asarray(q_start[r], dtype=float)
         )
-        res = solver.solve_path(targets[:, r], q0, max_step=max_step)
+        qr = None if quats is None else np.asarray(quats[:, r], dtype=float)
+        if qr is not None:
+            q0 = _start(solver, targets[0, r], q0, qr[0])
+        res = solver.solve_path(targets[:, r], q0, quats=qr, max_step=max_step)
         step = np.abs(np.diff(np.vstack([q0[None], res.q]), axis=0)).max(axis=1)
         out.append((res.q, res.residual, step, res.success))
     q, res, step, ok = (np.stack([o[i] for o in out], axis=1) for i in range(4))

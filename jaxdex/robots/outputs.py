@@ -28,6 +28,7 @@ import numpy as np
 
 from jaxdex.errors import UserError
 from jaxdex.robots.reach import robot_of_chain
+from jaxdex.robots.robot import PUMA_NOMINAL as PUMA_NOMINAL_ARM
 
 DT = 0.003  # s, controller period of the thesis
 PER_SEGMENT = 4  # IK samples per phase interval (phase points included)
@@ -71,6 +72,21 @@ def _tips(plan: Mapping) -> np.ndarray:
     return np.asarray(rows, dtype=float)
 
 
+def _normals(plan: Mapping) -> np.ndarray:
+    """Contact normals (n+1, k, 3) into the object (a released agent keeps its last)."""
+    rows, last = [], None
+    for ph in plan["phases"]:
+        row = [a.get("normal") for a in ph["agents"]]
+        if last is not None:
+            row = [r if r is not None and None not in r else lr for r, lr in zip(row, last,
+                                                                                 strict=True)]
+        rows.append(row)
+        last = row
+    a = np.asarray([[r if r is not None else [0.0, 0.0, -1.0] for r in row] for row in rows],
+                   dtype=float)
+    return a
+
+
 def _clip(q: np.ndarray, lim: np.ndarray, tol: float = 1e-6) -> np.ndarray:
     """Clip joints (T, n) onto the MuJoCo ranges (n, 2) when they are off by <= tol rad
     (the URDF limits of pytorch-kinematics are float32-rounded); larger excursions stay
@@ -107,6 +123,39 @@ def elbow_up_start(chain: str, target: np.ndarray, *, candidates: int = 24,
     return res.q[int(np.argmax(score))]
 
 
+def tool_normal_start(chain: str, target: np.ndarray, normal: np.ndarray, *,
+                      rolls: int = 12, seed: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
+    """Arm joints (6,) with the tip at ``target`` (3,) and the tool axis along ``normal``
+    (3,): pose IK for ``rolls`` roll angles about the normal (batched, random restarts),
+    the converged one with the elbow highest. Returns (q, tool x axis (3,)) or None."""
+    import mujoco
+
+    from jaxdex.robots.ik import IKSolver
+    from jaxdex.robots.robot import chain_spec, load_model, mujoco_site_poses
+
+    z = np.asarray(normal, float) / np.linalg.norm(normal)
+    a = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(z, a)
+    ang = 2 * np.pi * np.arange(rolls) / rolls
+    xs = np.cos(ang)[:, None] * a + np.sin(ang)[:, None] * b
+    quats = np.zeros((rolls, 4))
+    for i, x in enumerate(xs):
+        mujoco.mju_mat2Quat(quats[i], np.stack([x, np.cross(z, x), z], axis=1).ravel())
+    solver = IKSolver(chain, retries=8, seed=seed)
+    res = solver.solve(np.tile(np.asarray(target, float), (rolls, 1)), quats,
+                       q0=np.asarray(PUMA_NOMINAL_ARM))
+    if not res.success.any():
+        return None
+    spec = chain_spec(chain)
+    prefix = spec.joints[0][: -len("q1")]
+    _, elbow = mujoco_site_poses(load_model(spec.model), res.q, (spec.tip,), spec.joints,
+                                 bodies=(f"{prefix}link3",))
+    score = np.where(res.success, elbow[:, 0, 2], -np.inf)
+    best = int(np.argmax(score))
+    return res.q[best], xs[best]
+
+
 def robot_joints(
     scene: Any,
     plan: Mapping,
@@ -116,8 +165,13 @@ def robot_joints(
     tol: float = TOL,
     retries: int = 8,
     seed: int = 0,
+    orient: str = "normal",
 ) -> RobotJoints:
-    """IK of a plan.json dict for the robots of ``scene`` (see the module docstring)."""
+    """IK of a plan.json dict for the robots of ``scene`` (see the module docstring).
+
+    orient (arms): "normal" = pose IK with the tool (ball stick) axis along the contact
+    normal, so the forearm and flange stay off the object (falls back to "position",
+    position-only IK, when that path fails anywhere); "position" = position-only."""
     from jaxdex.robots import require_torch
 
     require_torch()
@@ -156,8 +210,26 @@ def robot_joints(
     else:
         q_start = np.stack([elbow_up_start(c, dense[0, i], seed=seed + i)
                             for i, c in enumerate(chains)])
-        path = jp.arms_joint_path(tuple(chains), dense, q_start, max_step=max_step,
-                                  retries=retries, seed=seed)
+        path = None
+        if orient == "normal":  # tool axis along the contact normal: links off the object
+            nrm = jp.densify(_normals(plan), per_segment)  # (T, k, 3) into the object
+            quats = np.zeros(nrm.shape[:2] + (4,))
+            q_pose = q_start.copy()
+            for i, c in enumerate(chains):
+                st = tool_normal_start(c, dense[0, i], nrm[0, i], seed=seed + i)
+                if st is None:
+                    break
+                q_pose[i] = st[0]
+                quats[:, i] = jp.tool_quats(nrm[:, i], st[1])
+            else:
+                path = jp.arms_joint_path(tuple(chains), dense, q_pose, quats=quats,
+                                          max_step=max_step, retries=retries, seed=seed)
+            if path is None or not path.success.all():  # keep the position-only path
+                path = None
+                orient = "position (tool-normal pose IK failed)"
+        if path is None:
+            path = jp.arms_joint_path(tuple(chains), dense, q_start, max_step=max_step,
+                                      retries=retries, seed=seed)
         robots = tuple(robot_of_chain(c) for c in chains)
         q = {r: path.q[:, i] for i, r in enumerate(robots)}
         names = {r: chain_spec(c).joints for r, c in zip(robots, chains, strict=True)}
@@ -187,6 +259,7 @@ def robot_joints(
         "max_step_rad": float(step.max()), "limits_ok": bool(inside.all()),
         "tol_m": float(tol), "max_step_bound_rad": float(max_step),
         "success_fraction": float(success.mean()), "ok": bool(success.all()),
+        "orient": orient if model != "puma_hand" else "palm pose + fingertip positions",
     }
     return RobotJoints(robots, names, q, phase_index, residual, step, inside, success, report)
 
