@@ -76,13 +76,27 @@ class ExactProblem:
     k: int
 
 
+def _csc(M: np.ndarray) -> sparse.csc_matrix:
+    """Dense (m, n) -> CSC built from its nonzeros directly (cheaper than from dense)."""
+    cols, rows_ = np.nonzero(M.T)
+    indptr = np.zeros(M.shape[1] + 1, np.int64)
+    np.cumsum(np.bincount(cols, minlength=M.shape[1]), out=indptr[1:])
+    return sparse.csc_matrix((M[rows_, cols], rows_.astype(np.int64), indptr), shape=M.shape)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (k,3) arrays."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+
+
 def contact_frames_np(normals: np.ndarray) -> np.ndarray:
     """(k,3,3) frames with columns (t1, t2, n) for unit normals (k,3) (numpy)."""
     n = np.asarray(normals, float)
     h = np.where((np.abs(n[:, 2]) < 0.9)[:, None], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
-    t1 = np.cross(h, n)
+    t1 = _cross(h, n)
     t1 /= np.maximum(np.linalg.norm(t1, axis=1), 1e-30)[:, None]
-    t2 = np.cross(n, t1)
+    t2 = _cross(n, t1)
     return np.stack([t1, t2, n], axis=-1)
 
 
@@ -265,31 +279,29 @@ def build_exact(
         return ExactResult(ok, np.zeros((k, 3)), 0.0, "Solved" if ok else "PrimalInfeasible")
 
     # assemble: zero cone first, then nonnegatives, then SOCs (grouped for Clarabel)
-    a_rows: list[np.ndarray] = []
-    b_vals: list[float] = []
-    cones = []
-    Aeq = np.stack(cols_eq, axis=1)  # (neq, nv)
-    a_rows.extend(Aeq)
-    b_vals.extend(-w[rows])
-    cones.append(clarabel.ZeroConeT(neq))
     order = [b for b in blocks if b[0] == "nn"] + [b for b in blocks if b[0] != "nn"]
-    n_nn = sum(1 for b in blocks if b[0] == "nn")
+    n_rows = neq + sum(len(bv) for _, _, bv in order)
+    A = np.zeros((n_rows, nv))
+    A[:neq] = np.stack(cols_eq, axis=1)  # (neq, nv) equilibrium rows
+    b = np.zeros(n_rows)
+    b[:neq] = -w[rows]
+    cones = [clarabel.ZeroConeT(neq)]
+    n_nn = sum(1 for b_ in blocks if b_[0] == "nn")
     if n_nn:
         cones.append(clarabel.NonnegativeConeT(n_nn))
+    row = neq
     for kind, ent, bv in order:
-        size = len(bv)
-        blk = np.zeros((size, nv))
         for r, coef, v in ent:
-            blk[r, v] += coef
-        a_rows.extend(blk)
-        b_vals.extend(bv)
+            A[row + r, v] += coef
+        b[row : row + len(bv)] = bv
+        row += len(bv)
         if kind == "soc3":
             cones.append(clarabel.SecondOrderConeT(3))
         elif kind == "soc4":
             cones.append(clarabel.SecondOrderConeT(4))
-    A = sparse.csc_matrix(np.asarray(a_rows))
-    b = np.asarray(b_vals, float)
-    Pq = sparse.csc_matrix((nv, nv))
+    A = _csc(A)
+    Pq = sparse.csc_matrix((np.zeros(0), np.zeros(0, np.int64), np.zeros(nv + 1, np.int64)),
+                           shape=(nv, nv))
     return ExactProblem(Pq, np.asarray(qv, float), A, b, cones, layout, rows, k)
 
 
