@@ -222,3 +222,31 @@ def test_independent_ik_jumps_between_branches_paths_do_not(arm_solver):
     path = arm_solver.solve_path(line, q_a, max_step=0.1)
     assert path.success.all()
     assert np.abs(np.diff(np.vstack([q_a, path.q]), axis=0)).max() < 0.1
+
+
+def test_arm_tool_axes_follow_the_contact_normals_and_links_stay_off_the_box():
+    """IK of the committed Fig. 3 plan: tool axes (MuJoCo FK) along the planned contact
+    normals, balls on the planned centres, and no link inside the box (audit)."""
+    import json
+    from pathlib import Path
+
+    from jaxdex.robots import audit, outputs
+    from jaxdex.scene import load_scene
+
+    root = Path(__file__).resolve().parents[1]
+    plan = json.loads((root / "paper_figs/data/three_arms_box_plan.json").read_text())
+    scene = load_scene(root / "configs/scenes/three_arms_box.toml")
+    rj = outputs.robot_joints(scene, plan, per_segment=2)
+    assert rj.report["orient"] == "normal" and rj.report["ok"]
+    m = robot.load_model("three_arms")
+    q = np.concatenate([rj.q[f"arm{k}"] for k in range(3)], axis=1)[rj.phase_index]
+    T, _ = robot.mujoco_site_poses(m, q, tuple(f"arm{k}_tip" for k in range(3)))
+    normal = np.array([[a["normal"] for a in ph["agents"]] for ph in plan["phases"]])
+    centre = np.array([[a["fingertip_center"] for a in ph["agents"]] for ph in plan["phases"]])
+    assert np.einsum("jki,jki->jk", T[..., :3, 2], normal).min() > 1 - 1e-5
+    assert np.abs(T[..., :3, 3] - centre).max() < 1e-3
+    lam = np.arange(len(plan["phases"]), dtype=float)
+    pos, quat = audit.object_poses(plan, lam)
+    joints = tuple(f"arm{k}_q{i}" for k in range(3) for i in range(1, 7))
+    cl = audit.clearance("three_arms", joints, q, pos, quat, "box", plan["object"]["half_extents"])
+    assert cl.distance.min() > 0.0
