@@ -2,7 +2,8 @@
 
 ``robot_joints(scene, plan)`` runs batched IK (pytorch-kinematics, joint limits, retries,
 warm-started) for every phase of a plan.json dict and for ``per_segment - 1`` points
-between consecutive phases (fingertip centres interpolated linearly), and reports the
+between consecutive phases (fingertip centres interpolated linearly; arms also hold
+their tool axis along the contact normal), and reports the
 worst residual, the largest joint step between neighbouring samples (a branch flip shows
 as a large step) and whether every joint stays inside its range. ``references(...)``
 times the joint path of all robots with one MSRS lambda (improved mode, cubic spline
