@@ -116,6 +116,27 @@ def test_batch_axes_warm_start_and_dtype():
     np.testing.assert_allclose(np.asarray(r32.total)[ok], np.asarray(flat.total)[ok], rtol=1e-2)
 
 
+def test_grasps_far_above_the_load_against_clarabel():
+    """Grasps whose optimum is ~40x and ~120x the weight (squeezed at low friction): found
+    feasible, with Clarabel's total (session 2 reported them infeasible)."""
+    pr = random_problems(33, 1250, 3)
+    idx = (147, 153)
+    cases = [(pr["points"][i], pr["normals"][i], pr["mu"][i], pr["f_min"][i], pr["wrench"][i],
+              np.ones(3, bool)) for i in idx]
+    coms = np.zeros((8, 3))
+    coms[: len(idx)] = pr["com"][list(idx)]
+    P, N, MU, FM, W, ACT = batch8(cases)
+    r = solve(P, N, MU, W, coms, FM, None, ACT, default_params(), iters=IT)
+    for j, i in enumerate(idx):
+        ex = solve_exact(pr["points"][i], pr["normals"][i], pr["mu"][i], pr["wrench"][i],
+                         com=pr["com"][i], f_min=pr["f_min"][i], cone="soc")
+        scale = float(r.scale[j])
+        assert ex.feasible and ex.total > 30 * scale
+        assert bool(r.feasible[j])
+        assert float(r.total[j]) == pytest.approx(ex.total, rel=1e-2)
+    assert np.all(in_cones(r, N, MU, FM, ACT, 1e-9))
+
+
 def test_planar_pinch_closed_form():
     """Disk pinched by two opposite fingers against gravity along -y (2D, 3-row system)."""
     p = np.array([[0.05, 0, 0], [-0.05, 0, 0]])
