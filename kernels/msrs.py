@@ -28,10 +28,12 @@ Method (branch-free, fixed iteration counts, vmappable over paths of equal P):
 3. Original MSRS. Node caps = ``node`` * min(Vcap of the two cells) (0 at ``stops``);
    node speeds w (P+1,) from a forward pass (accelerating limits) and a backward pass
    (decelerating limits) (lax.scan) with the closed-form reach of a zero-to-zero
-   acceleration S-curve, limits at the larger node cap of each cell. Each cell gets one
-   spline w_i -> peak -> w_{i+1}, the peak as high as fits the cell with the limits taken
-   at the peak itself (``best_peak``, bisection), so a slow spline gets a large
-   acceleration budget. Every spline starts and ends with zero path acceleration.
+   acceleration S-curve; the limits of a cell are taken at 12 speed levels (``LEVELS``,
+   fractions of its larger node cap) and a step reaches the best min(level, reach with
+   the limits at that level), so a slow cell is not held to the limits at its cap.
+   Each cell gets one spline w_i -> peak -> w_{i+1}, the peak as high as fits the cell
+   with the limits taken at the peak itself (``best_peak``, bisection), so a slow spline
+   gets a large acceleration budget. Every spline starts and ends with zero path acceleration.
 4. Improved MSRS (Vass). A scan over the splines merges consecutive splines of a
    monotone-velocity section into one (the path acceleration no longer returns to zero
    at the cells between them) when the merged spline fits and is faster, with the
@@ -67,7 +69,8 @@ class MSRSParams(NamedTuple):
 
 
 def default_params(dtype=jnp.float64) -> MSRSParams:
-    """Default parameters (tuned on the benchmark generator, benchmarks/msrs.py)."""
+    """Default parameters (tuned on seeds 100-111 of the benchmark generator,
+    benchmarks/msrs.py; the benchmark itself uses seeds 0-49)."""
     return MSRSParams(jnp.asarray(1.0, dtype), jnp.asarray(0.5, dtype))
 
 
