@@ -1,6 +1,7 @@
 """Global planner: solved / physically valid over seeds, search time and size, ablations.
 
     .venv/bin/python benchmarks/global_plan.py           # gait, wall, table 10 seeds
+    .venv/bin/python benchmarks/global_plan.py --check-seeds relocation_gait=3  # the full run
     .venv/bin/python benchmarks/global_plan.py --quick   # 1 seed of gait and wall, ablations
     .venv/bin/python benchmarks/global_plan.py --seeds 2 --scenes box_3f_rotate,sphere_3f_roll \
         --stem global_plan.annealed   # the scenes that need annealed (rolling) edges
@@ -32,15 +33,17 @@ import argparse
 import csv
 import os
 import platform
+import sys
 import time
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
-FULL_SEEDS = {"relocation_gait": 10, "planar_wall": 10, "table_pseudo_agent": 10,
+FULL_SEEDS = {"table_pseudo_agent": 10, "planar_wall": 10, "relocation_gait": 10,
               "box_3f_rotate": 1, "sphere_3f_roll": 1}
 # ablations with carried edges only (anneal_edges=0): with annealed edges each would spend
 # its anneal_edges budget of local plans before reporting unsolvable (minutes on 2 cores)
@@ -50,6 +53,7 @@ ABLATIONS = [("relocation_gait", "no_relocation", {"relocation": False, "anneal_
              ("planar_wall", "no_pseudo_agents", {"obstacles_as_contacts": False,
                                                   "anneal_edges": 0}),
              ("box_3f_rotate", "carried_only", {"anneal_edges": 0})]
+ANNEALED = ("box_3f_rotate", "sphere_3f_roll")  # need annealed edges: minutes each
 FIELDS = ["scene", "variant", "seed", "solved", "valid", "wall_s", "expansions",
           "force_solves", "relocations", "relocations_on_obstacle", "phases",
           "motion_length", "annealed_tried", "annealed_edges", "anneal_s", "check",
@@ -171,6 +175,8 @@ def main() -> int:
     ap.add_argument("--no-ablations", action="store_true")
     ap.add_argument("--stem", default=None, help="result file stem (default global_plan)")
     ap.add_argument("--no-check", action="store_true", help="skip the physics check")
+    ap.add_argument("--check-seeds", default="", metavar="SCENE=N,...",
+                    help="physics check only the first N seeds of these scenes (default all)")
     ap.add_argument("--anneal-batch", type=int, default=None, metavar="B",
                     help="only the batched-vs-sequential annealed edge timing with B edges")
     args = ap.parse_args()
@@ -185,17 +191,27 @@ def main() -> int:
         seeds = {k: args.seeds for k in seeds}
     if args.scenes:
         seeds = {k: v for k, v in seeds.items() if k in args.scenes.split(",")}
+    limit = {k: int(v) for k, v in (x.split("=") for x in args.check_seeds.split(",") if x)}
     rows = []
-    for name, n in seeds.items():
-        for s in range(n):
-            rows.append(run_one(name, "full", s, {}, check=not args.no_check))
-            print(rows[-1], flush=True)
-    if not args.no_ablations:
-        for name, variant, ov in ABLATIONS:
-            if args.scenes and name not in args.scenes.split(","):
-                continue
-            rows.append(run_one(name, variant, 0, ov, check=False))
-            print(rows[-1], flush=True)
+    jobs = [(name, "full", s, {}) for name, n in seeds.items() if name not in ANNEALED
+            for s in range(n)]
+    if not args.no_ablations:  # cheap: before the scenes that need annealed edges
+        jobs += [(name, variant, 0, ov) for name, variant, ov in ABLATIONS
+                 if not args.scenes or name in args.scenes.split(",")]
+    jobs += [(name, "full", s, {}) for name, n in seeds.items() if name in ANNEALED
+             for s in range(n)]
+    for name, variant, s, ov in jobs:
+        check = (variant == "full" and not args.no_check
+                 and s < limit.get(name, s + 1))
+        rows.append(run_one(name, variant, s, ov, check=check))
+        print(rows[-1], flush=True)
+        write(rows, args)
+    print(write(rows, args))
+    return 0
+
+
+def write(rows: list[dict], args: Any) -> str:
+    """Write the csv and md of the rows so far (after every run); returns the md text."""
     RESULTS.mkdir(parents=True, exist_ok=True)
     stem = args.stem or ("global_plan.quick" if args.quick else "global_plan")
     with open(RESULTS / f"{stem}.csv", "w", newline="") as fh:
@@ -208,7 +224,7 @@ def main() -> int:
         f"Date {datetime.now(UTC):%Y-%m-%d %H:%M} UTC; {platform.processor() or 'cpu'}, "
         f"{os.cpu_count()} cores, load average {load:.1f} at the end "
         "(a SHARED machine while other engineers worked: times are noisy upper bounds).",
-        f"Command: `.venv/bin/python benchmarks/global_plan.py{' --quick' if args.quick else ''}`"
+        f"Command: `.venv/bin/python benchmarks/global_plan.py {' '.join(sys.argv[1:])}`"
         ". Solved = a plan reaching the goal; valid = `jaxdex.validate` passes on plan.json; "
         "check = `jaxdex check --backend mujoco --randomise 0` passes (nominal; of the solved "
         "runs; rectangles are not supported by the check); worst = largest nominal pose "
@@ -242,9 +258,9 @@ def main() -> int:
     lines += ["", "Ablations must be unsolvable (solved = 0): "
               + "; ".join(f"{r['scene']}/{r['variant']}: {r['reason'] or 'SOLVED'}"
                           for r in rows if r["variant"] != "full"), ""]
-    (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    return 0
+    text = "\n".join(lines) + "\n"
+    (RESULTS / f"{stem}.md").write_text(text)
+    return text
 
 
 if __name__ == "__main__":
