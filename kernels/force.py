@@ -340,7 +340,7 @@ def solve_relaxed(
     scalars; wrench (...,6) external [force, torque about com]; com (...,3); slip (...,k,3)
     (nonzero tangential row = sliding) or None; active (...,k) bool or None (all active).
     ``iters`` fixed iterations (static). Returns RelaxedResult (see class doc).
-    Recommended (IPM): iters=20 cold, 5 warm (see benchmarks/results/force.md). The IPM
+    Recommended (IPM): iters=20 cold, 8 warm (see benchmarks/results/force.md). The IPM
     ``dual`` field is zeros (kept for the interface; ADMM stores its scaled dual there).
     Call under jit (e.g. ``jax.jit(solve_relaxed, static_argnames=("iters", ...))``).
     """
