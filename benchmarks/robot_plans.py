@@ -45,7 +45,10 @@ def audit_columns(out: Path, rob: dict) -> dict:
             return {}
         from jaxdex.robots.audit import audit_run
 
-        aud = audit_run(out)
+        try:
+            aud = audit_run(out)
+        except (OSError, ValueError, KeyError) as exc:
+            return {"worst_pair": f"audit failed: {type(exc).__name__}"}
     return {"collision_free": aud["collision_free"],
             "colliding_samples": aud["colliding_samples"], "audit_samples": aud["samples"],
             "min_clearance_mm": round(aud["min_clearance_m"] * 1e3, 3),
