@@ -90,6 +90,43 @@ def test_stopping_polyline_is_sum_of_segment_optima():
         np.testing.assert_allclose(ld, 0.0, atol=1e-9)
 
 
+def test_speed_limits_hold_pointwise_on_cells():
+    """(A, J) from speed_limits at U meet every joint limit at every point of the cell,
+    every speed <= U, accelerations in [0, A] (up) or [-A, 0] (down) and jerk in [-J, J],
+    checked on scipy's CubicSpline derivatives (not the kernel's cell bounds)."""
+    import jax
+    import jax.numpy as jnp
+
+    pts = random_spline(21, n=6)
+    knots = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    cs = CubicSpline(knots, pts)
+    pl = cubic_spline(pts, knots)
+    with jax.enable_x64(True):
+        h, B = K.derivative_bounds(jnp.asarray(pl.breaks), jnp.asarray(pl.coefs))
+        V = np.asarray(K.speed_cap(B, *(jnp.asarray(x) for x in (V6, A6, J6))))
+        frac = np.array([0.3, 0.7, 1.0])
+        U = V[:, None] * frac  # (P, 3)
+        L = K.speed_limits(jnp.asarray(B)[:, None], jnp.asarray(U), *(jnp.asarray(x) for x in
+                           (V6, A6, J6)), jnp.asarray(0.5))
+    worst = 0.0
+    for i in range(pl.pieces):
+        hi = pl.breaks[i + 1] - pl.breaks[i]  # inside the cell (q''' jumps at knots)
+        x = np.linspace(pl.breaks[i] + 1e-9 * hi, pl.breaks[i + 1] - 1e-9 * hi, 41)
+        d1, d2, d3 = (cs(x, k)[:, None, None, :] for k in (1, 2, 3))  # (S, 1, 1, d)
+        for k in range(3):
+            u = U[i, k] * np.linspace(0.0, 1.0, 6)[None, :, None, None]
+            for A, J, sgn in ((float(L.Au[i, k]), float(L.Ju[i, k]), 1.0),
+                              (float(L.Ad[i, k]), float(L.Jd[i, k]), -1.0)):
+                a = sgn * A * np.linspace(0.0, 1.0, 5)[None, None, :, None]
+                for j in (-J, J):
+                    r = max((np.abs(d1 * u) / V6).max(),
+                            (np.abs(d1 * a + d2 * u**2) / A6).max(),
+                            (np.abs(d1 * j + 3 * d2 * u * a + d3 * u**3) / J6).max())
+                    worst = max(worst, r)
+    assert worst <= 1.0 + 1e-9
+    assert worst > 0.9  # the limits are not vacuous: some constraint is nearly active
+
+
 # ------------------------------------------------------------ limits and geometry
 
 
