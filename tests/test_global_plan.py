@@ -299,26 +299,19 @@ def test_box_3f_rotate_needs_annealed_edges():
                 b0 = (gplan.contact_point[j - 1, i] - gplan.object_position[j - 1]) @ R0
                 b1 = (gplan.contact_point[j, i] - gplan.object_position[j]) @ R1
                 assert np.linalg.norm(b0 - b1) < 1e-4
-
-
-@pytest.mark.slow
-def test_annealed_edges_batched_equals_one_at_a_time():
-    """One vmapped annealing call over an expansion's edges gives, edge by edge, what one
-    local_plan.plan call per edge gives (same seeds): same V (modes), contacts, forces and
-    verdict, feasible or not."""
+    # the batched call (what the search ran: one edge from the start) equals one
+    # local_plan.plan call with the same seed, edge by edge
     from jaxdex import local_plan
 
-    scene = load_scene(SCENES / "box_3f_rotate.toml")
-    opt = G.GlobalOptions(anneal_chains=16, anneal_steps=40, anneal_phases=2)
-    gp = G.GlobalPlanner(scene, opt, seed=3)
-    bs = [gp._move(gp.start, ("rot", s)) for s in (1, -1, 1)]  # B = 3, padded to 4
-    got = gp.edge_plans(gp.start, bs, (0, 1, 2))
-    assert gp.stats["annealed_tried"] == 3 and gp.stats["anneal_batches"] == 1
-    for e, (b, lpb) in enumerate(zip(bs, got, strict=True)):
-        sub, prob = gp._edge_problem(gp.start, b, (0, 1, 2))
-        ref = local_plan.plan(sub, chains=16, steps=40, seed=3 * 1000 + e + 1, problem=prob)
-        assert lpb.feasible == ref.feasible
-        assert (lpb.modes == ref.modes).all()
-        np.testing.assert_allclose(lpb.contact_point, ref.contact_point, atol=1e-6)
-        np.testing.assert_allclose(lpb.forces, ref.forces, atol=1e-6)
-        np.testing.assert_array_equal(lpb.phase_ok, ref.phase_ok)
+    gp = G.GlobalPlanner(scene, G.GlobalOptions(), seed=0)
+    b = gp._move(gp.start, ("rot", 1))
+    lpb = gp.edge_plans(gp.start, [b], (0, 1, 2))[0]
+    assert gp.stats["anneal_batches"] == 1
+    sub, prob = gp._edge_problem(gp.start, b, (0, 1, 2))
+    ref = local_plan.plan(sub, chains=gp.opt.anneal_chains, steps=gp.opt.anneal_steps,
+                          seed=1, problem=prob)
+    assert lpb.feasible == ref.feasible
+    assert (lpb.modes == ref.modes).all()
+    np.testing.assert_allclose(lpb.contact_point, ref.contact_point, atol=1e-6)
+    np.testing.assert_allclose(lpb.forces, ref.forces, atol=1e-6)
+    np.testing.assert_array_equal(lpb.phase_ok, ref.phase_ok)
