@@ -15,20 +15,25 @@ agent, an index into a candidate set of body-frame contact points on the object 
   their workspaces, clear of each other (``margin``) and of obstacles, the object clear of
   obstacles (and not touching them before the last phase), and an exact Clarabel SOC force
   solve (:func:`solve_soc`, the problem of ``jaxdex.force.solve_exact(cone="soc")`` with a
-  vectorised set-up) of the agents plus the pseudo-agents finds equilibrium;
+  vectorised set-up) of the agents plus the pseudo-agents finds equilibrium with every
+  friction coefficient scaled by ``mu_margin`` (0.9); placing ends, and lifting starts,
+  with a static phase at the touching pose where the agents alone hold the object;
 - annealed motion (second search stage, only when the search with carried edges finds
   no plan): where carrying the grasp along a lattice move toward the goal fails, the
   edge is the local plan of :mod:`jaxdex.local_plan` (annealing over V with rolling and
   sliding, ``anneal_phases`` phases, then the exact Clarabel re-check of every phase) from
   the node's contacts (agents' ``contact`` set in a scene copy); its final contacts join
-  the candidate set, so the next edge starts where this one ended. All annealed edges
-  share one compiled kernel (same static sizes); at most ``anneal_edges`` per search;
+  the candidate set, so the next edge starts where this one ended. The annealed edges
+  of one expansion are solved in one batched (vmapped) annealing call
+  (:meth:`GlobalPlanner.edge_plans`); at most ``anneal_edges`` per search;
 - relocation: agent i releases; the other agents plus the pseudo-agents (object corners or
   support points touching a plane obstacle, with the obstacle's mu) must hold the object
   (exact solve); the fingertip retreats along its normal, travels around the object on a
   path pushed out to a clearance (checked densely against the object, obstacles, the other
   fingertips and its workspace) and lands on a candidate contact; the new contact set must
-  be in equilibrium again.
+  be in equilibrium again. A static unload phase (fingertip still at its contact, already
+  released) comes first and a static touch phase (at the landing point, still released)
+  before the place phase, so forces change only while nothing moves.
 
 Cost = motion length (|dp| + L |dtheta|, L the object's bounding radius) + ``w_energy`` *
 Kf * sum of contact force magnitudes over the edge's phases + ``w_reloc`` * Krel per
