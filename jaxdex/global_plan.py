@@ -24,8 +24,9 @@ agent, an index into a candidate set of body-frame contact points on the object 
   sliding, ``anneal_phases`` phases, then the exact Clarabel re-check of every phase) from
   the node's contacts (agents' ``contact`` set in a scene copy); its final contacts join
   the candidate set, so the next edge starts where this one ended. The annealed edges
-  of one expansion are solved in one batched (vmapped) annealing call
-  (:meth:`GlobalPlanner.edge_plans`); at most ``anneal_edges`` per search;
+  of one expansion are collected and solved together: in one batched (vmapped) annealing
+  call with ``anneal_batch`` (:meth:`GlobalPlanner.edge_plans`), else (default, faster on
+  CPU) one local plan each; at most ``anneal_edges`` per search;
 - relocation: agent i releases; the other agents plus the pseudo-agents (object corners or
   support points touching a plane obstacle, with the obstacle's mu) must hold the object
   (exact solve); the fingertip retreats along its normal, travels around the object on a
@@ -182,7 +183,10 @@ class GlobalOptions:
     anneal_batch: the annealed edges of one expansion are solved in ONE vmapped annealing
     call (:meth:`GlobalPlanner.annealed_edges`: the per-edge problems stacked along a
     leading axis, the batch padded to a power of two so few shapes compile; same keys
-    and result as one ``local_plan.plan`` per edge); False: one call per edge.
+    and result as one ``local_plan.plan`` per edge); False (default): one call per edge,
+    because on CPU the vmapped call measured 5x slower per chain-step than one call per
+    edge (benchmarks/results/global_plan.anneal_batch.md: 4 edges x 128 chains x 300
+    steps, 531 s vs 102 s of annealing on the shared 2-core machine).
     mu_margin: friction margin of the exact force solves: every contact of a state (all
     resting: agents and pseudo-agents) uses mu * mu_margin (``jaxdex.problem.MU_MARGIN``,
     as the local planner's rolling / resting contacts), so planned forces keep a slip
@@ -218,7 +222,7 @@ class GlobalOptions:
     anneal_phases: int | None = 8
     mu_margin: float = MU_MARGIN
     load_transfer: bool = True
-    anneal_batch: bool = True
+    anneal_batch: bool = False
 
 
 @dataclass
