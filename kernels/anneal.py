@@ -29,8 +29,11 @@ Modes (static):
   uniform V; the chain keeps its best);
 - ``"greedy"``: T = 0 descent (accept iff E_new <= E_old).
 
-A step (per chain): pick (j, i) uniformly, propose a uniformly random OTHER symbol,
-accept if E_new <= E_old or log(u) * T < -(E_new - E_old), u ~ U(0, 1). A chain is
+A step: one phase j is drawn uniformly for the step (shared by all chains, so an
+incremental energy can re-solve the same phases after j in every chain under vmap);
+each chain picks its agent i uniformly, proposes a uniformly random OTHER symbol at
+(j, i) (so each chain's proposal is uniform over the sites, as in the thesis), and
+accepts if E_new <= E_old or log(u) * T < -(E_new - E_old), u ~ U(0, 1). A chain is
 active while T_sched(step) > T_end (schedule mode only) and step < max_steps;
 an inactive chain does not change. Each active step is one energy evaluation.
 
@@ -265,11 +268,14 @@ def _uniform01(bits: Array, dtype: Any) -> Array:
     return (bits.astype(dtype) + 0.5) * jnp.asarray(2.0**-32, dtype)
 
 
-def _chain_step(draw, st, T, T_base, T_end, max_steps, energy_fn, params, n_symbols, mode):
+def _chain_step(draw, row, st, T, T_base, T_end, max_steps, energy_fn, params, n_symbols,
+                mode):
     """One step of one chain (no leading axis).
 
-    draw: (3,) uint32 random bits (site, symbol offset, acceptance), or the proposal
-    (n,k) int32 in random mode.
+    draw: (3,) uint32 random bits (agent, symbol offset, acceptance), or the proposal
+    (n,k) int32 in random mode. row: () int32 the phase (row of V) proposed in this step,
+    the same for every chain (so an incremental energy re-solves the same phase window
+    in all chains; each chain's proposal is still uniform over the sites).
     """
     n, k = st.V.shape
     active = st.step < max_steps
@@ -281,8 +287,7 @@ def _chain_step(draw, st, T, T_base, T_end, max_steps, energy_fn, params, n_symb
         acc = jnp.ones((), bool)
     else:
         # modulo bias <= n k / 2**32: negligible for V matrices
-        flat = (draw[0] % jnp.uint32(n * k)).astype(jnp.int32)
-        j, i = flat // k, flat % k
+        j, i = row, (draw[0] % jnp.uint32(k)).astype(jnp.int32)
         off = 1 + (draw[1] % jnp.uint32(n_symbols - 1)).astype(jnp.int32)
         site = (jnp.arange(n)[:, None] == j) & (jnp.arange(k)[None, :] == i)
         Vp = jnp.where(site, (st.V + off) % n_symbols, st.V).astype(jnp.int32)
@@ -358,7 +363,8 @@ def _swap(key, state, T, replicas, parity):
 def _step(key, state, params, energy_fn, max_steps, t, n_symbols, mode, replicas, swap_every):
     C = state.energy.shape[0]
     dtype = state.energy.dtype
-    kc, kswap = jax.random.split(key)
+    kc, kswap, krow = jax.random.split(key, 3)
+    row = jax.random.randint(krow, (), 0, state.V.shape[1], dtype=jnp.int32)
     if mode == "random":
         n, k = state.V.shape[1:]
         draws = jax.random.randint(kc, (C, n, k), 0, n_symbols, dtype=jnp.int32)
@@ -368,7 +374,7 @@ def _step(key, state, params, energy_fn, max_steps, t, n_symbols, mode, replicas
     T_end = jnp.asarray(params.schedule.T_end, dtype)
     new, acc, active, Ep = jax.vmap(
         lambda dr, st, tt, tb: _chain_step(
-            dr, st, tt, tb, T_end, max_steps, energy_fn, params, n_symbols, mode
+            dr, row, st, tt, tb, T_end, max_steps, energy_fn, params, n_symbols, mode
         )
     )(draws, state, T, T_base)
     swap_acc = jnp.zeros((C,), bool)

@@ -39,8 +39,8 @@ Two evaluations of the same energy:
 - :func:`energy_cached` (the annealing ``energy_fn``, see :func:`make_energy_fn`): with a
   per-chain :class:`EnergyCache` (aux) of the last accepted state. With the engine's hint
   ``changed=(j, i)`` only agent i is rolled out again (one agent's rollout instead of k)
-  and the force solves of all phases are warm-started from the cached forces and ADMM
-  duals with ``static.warm_iters`` iterations; without a hint (init, random search)
+  and only the phases after row j are re-solved (in blocks of ``static.force_windows``),
+  warm-started from the cached forces with ``static.warm_iters`` iterations; without a hint (init, random search)
   everything is recomputed with a cold solve (``static.cold_iters``). The relaxed force of
   a phase therefore depends slightly on the chain's history (it keeps converging as the
   chain accepts moves); the final plan is re-checked with the exact solver.
@@ -54,6 +54,7 @@ Shapes: V (n, k) int32 symbol indices; single-chain functions, vmap for chains.
 from __future__ import annotations
 
 import functools
+import math
 from typing import Any, NamedTuple
 
 import jax
@@ -125,6 +126,18 @@ class EnergyCache(NamedTuple):
     obst: Array  # (n+1, k)
     forces: Array  # (n, k+Q, 3) relaxed forces of phases 1..n (agents, then pseudo-agents)
     dual: Array  # (n, k+Q, 3) force-solver dual (warm start)
+    feasible: Array  # (n,) bool equilibrium found in phases 1..n
+    residual: Array  # (n,) equilibrium residual of phases 1..n
+
+
+class PhaseForces(NamedTuple):
+    """What the energy terms take from a force solve of phases 1..n (a subset of
+    ``kforce.RelaxedResult``): forces, dual (n, k+Q, 3); feasible, residual (n,)."""
+
+    forces: Array
+    dual: Array
+    feasible: Array
+    residual: Array
 
 
 def _uv_slice(static: Any) -> slice:
@@ -252,6 +265,8 @@ def empty_cache(static: Any, arr: Any) -> EnergyCache:
         obst=jnp.zeros((n + 1, k), dt),
         forces=jnp.zeros((n, q, 3), dt),
         dual=jnp.zeros((n, q, 3), dt),
+        feasible=jnp.zeros((n,), bool),
+        residual=jnp.zeros((n,), dt),
     )
 
 
@@ -307,6 +322,64 @@ def force_inputs(
     )
 
 
+FORCE_TILE = 16
+"""Problems per vectorised tile of the folded force solve (see :func:`_folded_solver`)."""
+
+
+@functools.cache
+def _folded_solver(iters: int, cone: str, planar: bool, warm: bool) -> Any:
+    """``kforce.solve_relaxed`` for one static configuration, with a vmap rule that
+    re-tiles the problems of all vmapped calls.
+
+    The solver vectorises along its (flattened) batch axis. Under a plain vmap over
+    chains that axis is the phases of one chain, fast only when their count fills the
+    SIMD lanes (16 float32 on AVX-512), and a single flat batch of every problem is
+    slower again (its intermediates leave the cache). The rule stacks all problems and
+    solves them as a vmap over tiles of :data:`FORCE_TILE` problems (padded by repeating
+    the last one): the same arithmetic per problem, at the best layout for any phase
+    count. Not differentiable in reverse mode: gradients use the solver directly.
+    """
+
+    def raw(points, normals, mu, wrench, com, f_min, slip, active, params, init):
+        return kforce.solve_relaxed(points, normals, mu, wrench, com, f_min, slip, active,
+                                    params, iters=iters, cone=cone, planar=planar,
+                                    init=init if warm else None)
+
+    f = jax.custom_batching.custom_vmap(raw)
+
+    @f.def_vmap
+    def _rule(axis_size, in_batched, *args):
+        args = jax.tree.map(
+            lambda a, b: a if b else jnp.broadcast_to(a, (axis_size, *jnp.shape(a))),
+            args, tuple(in_batched),
+        )
+        if any(jax.tree.leaves(in_batched[8])):  # per-problem solver params: plain vmap
+            out = jax.vmap(raw)(*args)
+            return out, jax.tree.map(lambda _: True, out)
+        params = jax.tree.map(lambda a: a[0], args[8])
+        probs = (*args[:8], *args[9])
+        lead = args[0].shape[:-2]  # (axis_size, ...phases)
+        P = math.prod(lead)
+        tiles = -(-P // FORCE_TILE)
+        pad = tiles * FORCE_TILE - P
+
+        def tile(a, rank):
+            tail = a.shape[a.ndim - rank:]
+            a = jnp.broadcast_to(a, lead + tail).reshape(P, *tail)
+            if pad:
+                a = jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)])
+            return a.reshape(tiles, FORCE_TILE, *a.shape[1:])
+
+        ranks = (2, 2, 1, 1, 1, 1, 2, 1) + (2,) * len(args[9])
+        t = [tile(a, r) for a, r in zip(probs, ranks, strict=True)]
+        out = jax.vmap(lambda *a: raw(*a[:8], params, tuple(a[8:])))(*t)
+        out = jax.tree.map(lambda a: a.reshape(tiles * FORCE_TILE, *a.shape[2:])[:P]
+                           .reshape(*lead, *a.shape[2:]), out)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return f
+
+
 def solve_phases(
     static: Any,
     arr: Any,
@@ -321,23 +394,18 @@ def solve_phases(
 ) -> Any:
     """Relaxed force solve of the phase ends ``sel`` (agents' point/normal/slip (m, k, 3)
     of those phases); returns kforce.RelaxedResult over k + Q contacts (agents, then
-    pseudo-agents). ``method``: the solver's method (None = its default)."""
+    pseudo-agents). ``method``: the solver's method (None = its default; then, and not
+    smooth, vmaps fold into the solver's batch, see :func:`_folded_solver`)."""
     fi = force_inputs(static, arr, point, normal, slip, sel)
+    args = (fi["points"], fi["normals"], fi["mu"], fi["wrench"], fi["com"], fi["f_min"],
+            fi["slip"], fi["active"], arr.force_params)
+    planar = static.dim == 2
+    if method is None and not smooth:
+        warm = init is not None
+        f = _folded_solver(int(iters), static.cone, planar, warm)
+        return f(*args, tuple(init) if warm else ())
     return kforce.solve_relaxed(
-        fi["points"],
-        fi["normals"],
-        fi["mu"],
-        fi["wrench"],
-        fi["com"],
-        fi["f_min"],
-        fi["slip"],
-        fi["active"],
-        arr.force_params,
-        iters=iters,
-        cone=static.cone,
-        init=init,
-        planar=static.dim == 2,
-        smooth=smooth,
+        *args, iters=iters, cone=static.cone, init=init, planar=planar, smooth=smooth,
         **({} if method is None else {"method": method}),
     )
 
@@ -447,25 +515,59 @@ def energy(static: Any, arr: Any, V: Array) -> tuple[Array, Terms]:
     return combine(arr, t), t
 
 
+def block_size(n: int, windows: int) -> int:
+    """Phases per block of the incremental solve: n split into ``windows`` blocks."""
+    return -(-n // max(1, min(windows, n)))
+
+
+def _solve_window(static: Any, arr: Any, new: EnergyCache, old: EnergyCache, j: Array):
+    """Warm force solve of the phase ends after row j only (phases 1..j keep the cached
+    result): blocks of :func:`block_size` phases from the last one back, as many as
+    cover j+1..n (a block that would start before phase 1 is clamped and re-solves a
+    few earlier phases). One compiled solve of one block size in a ``fori_loop`` with a
+    trip count from j: with j shared by all chains (the annealing engine draws one
+    phase per step) vmap keeps it a loop, so the work follows the window."""
+    n = static.n
+    B = block_size(n, static.force_windows)
+    m = (n - jnp.asarray(j, jnp.int32) + B - 1) // B
+
+    def body(b, pf: PhaseForces) -> PhaseForces:
+        idx = jnp.maximum(n - (b + 1) * B, 0) + jnp.arange(B)  # force rows (phase - 1)
+        fr = solve_phases(static, arr, new.point[idx + 1], new.normal[idx + 1],
+                          new.slip[idx + 1], idx + 1, static.warm_iters,
+                          (pf.forces[idx], pf.dual[idx]))
+        return PhaseForces(pf.forces.at[idx].set(fr.forces), pf.dual.at[idx].set(fr.dual),
+                           pf.feasible.at[idx].set(fr.feasible),
+                           pf.residual.at[idx].set(fr.residual))
+
+    pf0 = PhaseForces(old.forces, old.dual, old.feasible, old.residual)
+    return jax.lax.fori_loop(0, m, body, pf0)
+
+
 def energy_cached(
     static: Any, arr: Any, V: Array, cache: EnergyCache, changed: Any = None
 ) -> tuple[Array, EnergyCache]:
     """E(V) reusing the cache of the last accepted state; returns (E, new cache).
 
     ``changed``: None (recompute every agent, cold force solve with ``cold_iters``) or
-    the engine's hint ``(j, i)``: only agent i's column differs from ``cache.V`` (one
-    agent rolled out again, forces warm-started with ``warm_iters``). With an agent hint
-    the result does not depend on j (all phases are re-solved).
+    the engine's hint ``(j, i)``: V differs from ``cache.V`` only in agent i's column
+    and only in rows >= j (``cache`` must be filled: a hint on a cold cache is wrong).
+    Agent i is rolled out again and the phase ends j+1..n (in blocks, see
+    :func:`_solve_window`) are re-solved warm-started with ``warm_iters``; earlier
+    phases keep their cached forces.
     """
     V = V.astype(jnp.int32)
     if changed is None:
         new = full_cache(static, arr, V)
-        fres = _solve(static, arr, new, static.cold_iters, None)
+        fr = _solve(static, arr, new, static.cold_iters, None)
+        fres = PhaseForces(fr.forces, fr.dual, fr.feasible, fr.residual)
     else:
-        a = jnp.asarray(changed[1], jnp.int32)
+        j, a = changed
+        a = jnp.asarray(a, jnp.int32)
         new = _set_agent(cache, a, agent_data(static, arr, a, V[:, a]))._replace(V=V)
-        fres = _solve(static, arr, new, static.warm_iters, (cache.forces, cache.dual))
-    new = new._replace(forces=fres.forces, dual=fres.dual)
+        fres = _solve_window(static, arr, new, cache, j)
+    new = new._replace(forces=fres.forces, dual=fres.dual, feasible=fres.feasible,
+                       residual=fres.residual)
     t = terms_from(static, arr, V, new, fres)
     return combine(arr, t), new
 

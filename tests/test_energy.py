@@ -214,3 +214,36 @@ def test_smooth_energy_gradient_is_finite(dtype):
 
     g = jax.grad(f)(jnp.asarray(MASS, dtype))
     assert g.dtype == dtype and np.isfinite(float(g)) and float(g) > 0.0
+
+
+def test_block_size_covers_every_phase():
+    assert ken.block_size(16, 4) == 4
+    assert ken.block_size(5, 4) == 2
+    assert ken.block_size(3, 8) == 1
+    assert ken.block_size(7, 1) == 7
+
+
+@pytest.mark.slow
+def test_windowed_solve_keeps_earlier_phases_and_matches_full_solve():
+    """A proposal in row j re-solves phase ends j+1..n exactly as a solve of every phase
+    would (same warm start), and leaves phases 1..j as cached."""
+    sc = _scene([(HX, 0.0), (-HX, 0.0)])
+    pr_w = build_problem(sc, dtype=jnp.float64, force_windows=4)
+    pr_1 = build_problem(sc, dtype=jnp.float64, force_windows=1)
+    st, arr = pr_w.static, pr_w.arrays
+    inc_w = jax.jit(lambda V, c, j, i: ken.energy_cached(st, arr, V, c, (j, i)))
+    inc_1 = jax.jit(lambda V, c, j, i: ken.energy_cached(pr_1.static, arr, V, c, (j, i)))
+    rng = np.random.default_rng(3)
+    V = rng.integers(0, st.n_symbols, (N, 2)).astype(np.int32)
+    _, cache = ken.energy_cached(st, arr, jnp.asarray(V), ken.empty_cache(st, arr))
+    for j in range(N):
+        i = j % 2
+        W = V.copy()
+        W[j, i] = (W[j, i] + 1) % st.n_symbols
+        _, cw = inc_w(jnp.asarray(W), cache, j, i)
+        _, c1 = inc_1(jnp.asarray(W), cache, j, i)
+        np.testing.assert_array_equal(np.asarray(cw.forces[:j]), np.asarray(cache.forces[:j]))
+        np.testing.assert_allclose(np.asarray(cw.forces[j:]), np.asarray(c1.forces[j:]),
+                                   rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(np.asarray(cw.feasible[j:]), np.asarray(c1.feasible[j:]))
+        np.testing.assert_allclose(np.asarray(cw.point), np.asarray(c1.point), atol=1e-12)
