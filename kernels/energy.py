@@ -39,9 +39,10 @@ Two evaluations of the same energy:
 - :func:`energy_cached` (the annealing ``energy_fn``, see :func:`make_energy_fn`): with a
   per-chain :class:`EnergyCache` (aux) of the last accepted state. With the engine's hint
   ``changed=(j, i)`` only agent i is rolled out again (one agent's rollout instead of k)
-  and only the phases after row j are re-solved (in blocks of ``static.force_windows``),
-  warm-started from the cached forces with ``static.warm_iters`` iterations; without a hint (init, random search)
-  everything is recomputed with a cold solve (``static.cold_iters``). The relaxed force of
+  and only the phases after row j are re-solved (``static.force_windows`` blocks),
+  warm-started from the cached forces with ``static.warm_iters`` iterations; without a
+  hint (init, random search) everything is recomputed with a cold solve
+  (``static.cold_iters``). The relaxed force of
   a phase therefore depends slightly on the chain's history (it keeps converging as the
   chain accepts moves); the final plan is re-checked with the exact solver.
 
