@@ -51,11 +51,13 @@ def register(subparsers: Any) -> None:
         "plan", help="plan a local motion for a scene and write a run directory",
         description=__doc__.splitlines()[0])
     p.add_argument("scene", metavar="SCENE.toml", help="scene file")
-    p.add_argument("--chains", type=positive_int, default=1024,
-                   help="annealing chains (default 1024; 'single' mode uses 1)")
+    p.add_argument("--chains", type=positive_int, default=None,
+                   help="annealing chains (default: the scene's [planner] chains, 1024 "
+                        "unless it says; 'single' mode uses 1)")
     p.add_argument("--seed", type=nonneg_int, default=0, help="PRNG seed (default 0)")
     p.add_argument("--steps", type=positive_int, default=None,
-                   help="annealing steps per chain (default: the planner's)")
+                   help="annealing steps per chain (default: the scene's [planner] steps, "
+                        "1000 unless it says)")
     p.add_argument("--mode", choices=MODES, default="chains", help="annealing mode")
     p.add_argument("--schedule", choices=SCHEDULES, default="default",
                    help="temperature schedule (default: the planner's geometric)")
@@ -181,6 +183,10 @@ def run(args: argparse.Namespace) -> int:
 
     if global_plan.choose_planner(args.planner, scene) == "global":
         return global_plan.run_command(args, scene, scene_path, out, t_start)
+    if args.chains is None:
+        args.chains = scene.planner.chains
+    if args.steps is None:
+        args.steps = scene.planner.steps
     chains = 1 if args.mode == "single" else args.chains
     if args.mu_margin is not None and not 0 < args.mu_margin <= 1:
         raise user_error("", "--mu-margin", args.mu_margin, "a number in (0, 1]")
@@ -190,7 +196,7 @@ def run(args: argparse.Namespace) -> int:
 
     from jaxdex import local_plan
 
-    steps = args.steps if args.steps is not None else local_plan.DEFAULT_STEPS
+    steps = args.steps
     schedule = make_schedule(args.schedule, steps, args.t0, args.t_end)
 
     from jaxdex.jaxsetup import enable_compilation_cache

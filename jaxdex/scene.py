@@ -107,12 +107,14 @@ for curved objects).
 
 ``[planner]`` (all optional)
 ----------------------------
-``phases`` (int >= 1, default 16), ``substeps`` (RK4 substeps per phase, int >= 1,
-default 8), ``v_max`` (sliding speed, m/s, > 0, default 0.02), ``w_max`` (rolling
-rate, rad/s, > 0, default 2.0), ``phase_time`` (s, > 0, default 0.25), and the energy
-weights (>= 0): ``Kc`` collision (default 100), ``Ke`` equilibrium (10), ``Kf`` force
-sum (0.01 per N), ``Kg`` symbol changes (0.1), ``Kw`` workspace (10), ``Kgoal`` goal
-contacts (10), ``Krel`` relocations (1).
+``chains`` and ``steps`` (ints >= 1, defaults 1024 and 1000: what ``jaxdex plan`` runs
+when its ``--chains`` / ``--steps`` are not given), ``phases`` (int >= 1, default 16),
+``substeps`` (RK4 substeps per phase, int >= 1, default 8), ``v_max`` (sliding speed,
+m/s, > 0, default 0.02), ``w_max`` (rolling rate, rad/s, > 0, default 2.0),
+``phase_time`` (s, > 0, default 0.25), and the energy weights (>= 0): ``Kc`` collision
+(default 100), ``Ke`` equilibrium (10), ``Kf`` force sum (0.01 per N), ``Kg`` symbol
+changes (0.1), ``Kw`` workspace (10), ``Kgoal`` goal contacts (10), ``Krel``
+relocations (1).
 """
 
 from __future__ import annotations
@@ -136,6 +138,8 @@ PENETRATION_TOL = 1e-6  # m
 QUAT_TOL = 1e-3  # accepted deviation of |q| from 1 (then normalised)
 
 PLANNER_DEFAULTS: dict[str, float | int] = {
+    "chains": 1024,
+    "steps": 1000,
     "phases": 16,
     "substeps": 8,
     "v_max": 0.02,
@@ -244,6 +248,8 @@ class TaskSpec:
 class PlannerSpec:
     """Local planner settings and energy weights (see module docstring for defaults)."""
 
+    chains: int = 1024
+    steps: int = 1000
     phases: int = 16
     substeps: int = 8
     v_max: float = 0.02
@@ -494,7 +500,7 @@ def parse_scene(
         p_raw = V.table("planner", data["planner"], (), tuple(PLANNER_DEFAULTS))
         vals: dict[str, Any] = {}
         for k, v in p_raw.items():
-            if k in ("phases", "substeps"):
+            if k in ("chains", "steps", "phases", "substeps"):
                 vals[k] = V.integer(f"planner.{k}", v, 1)
             elif k in ("v_max", "w_max", "phase_time"):
                 vals[k] = V.number(f"planner.{k}", v, lo=0.0, strict=True)

@@ -207,6 +207,8 @@ BAD = [
      "object.exponents[0]"),
     ("corner_radius_too_big", 2, _set("object.corner_radius", 0.03), "object.corner_radius"),
     ("phases_not_int", 3, _set("planner", {"phases": 2.5}), "planner.phases"),
+    ("zero_chains", 3, _set("planner", {"chains": 0}), "planner.chains"),
+    ("steps_not_int", 3, _set("planner", {"steps": "many"}), "planner.steps"),
     ("negative_weight", 3, _set("planner", {"Kf": -1.0}), "planner.Kf"),
     ("zero_phase_time", 2, _set("planner", {"phase_time": 0.0}), "planner.phase_time"),
     ("tips_overlap", 2, _set("agents[1].contact", [-0.04, 0.004]), "agents[1].contact"),
@@ -289,7 +291,7 @@ def _good(shape: str, size: dict, dim: int, far: float) -> dict:
         "task": {"kind": "dextrous_manipulation",
                  "goal_contacts": [[0.0, far if shape in ("sphere", "disk") else 0.0] + z,
                                    [-far, 0.0] + z]},
-        "planner": {"phases": 8, "v_max": 0.01, "Kg": 0.5},
+        "planner": {"phases": 8, "v_max": 0.01, "Kg": 0.5, "chains": 64},
     }
     if shape not in ("sphere", "disk"):
         d["task"]["goal_contacts"][0] = [far, 0.0] + z
@@ -363,6 +365,7 @@ def test_good_scene_round_trip(shape, size, dim, far):
         assert a.contact.shape == (3,)
     assert s.agents[0].f_min == 0.05 and s.agents[1].f_min == 0.0
     assert s.planner.phases == 8 and s.planner.substeps == 8 and s.planner.Kg == 0.5
+    assert s.planner.chains == 64 and s.planner.steps == 1000
     q = s.task.start.quaternion
     if dim == 3:
         np.testing.assert_allclose(q, np.array([0.9998, 0, 0.02, 0]) / np.hypot(0.9998, 0.02))
