@@ -174,8 +174,8 @@ def write_results(rows: list[dict], args: argparse.Namespace, scenes: list[str],
         f"- machine: {platform.platform()}, {os.cpu_count()} CPUs, load average {load} at "
         "the end (shared machine: timings are noisy)",
         f"- command: `.venv/bin/python {cmd}`",
-        f"- settings: {args.chains} chains, {args.steps} annealing steps per chain (the"
-        " `jaxdex plan` defaults are 1024 chains, 1000 steps); success ="
+        f"- settings: {args.chains} chains, {args.steps} annealing steps per chain (the robot"
+        " scenes' [planner] chains/steps, what `jaxdex plan SCENE` runs); success ="
         " feasible and validate(plan.json) passes and IK residual < 1 mm, joint limits,"
         " joint steps <= 0.1 rad",
         "- audit (not part of success; jaxdex.robots.audit, MuJoCo mj_geomDistance on the"
