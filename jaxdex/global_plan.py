@@ -844,8 +844,6 @@ class GlobalPlanner:
         object_quaternion, contact_point, normal, tip_center, forces, phase_ok."""
         import jax
 
-        from jaxdex.local_plan import _breakdown_fn, _candidates, exact_phases
-
         t0 = time.perf_counter()
         B = len(bs)
         probs = [self._edge_problem(a, b, contacts)[1] for b in bs]
@@ -872,7 +870,7 @@ class GlobalPlanner:
         out = []
         for e, prob in enumerate(probs):
             se = jax.tree.map(lambda x, e=e: np.asarray(x[e]), state)
-            out.append(_finish(prob, se, _breakdown_fn, _candidates, exact_phases))
+            out.append(_finish(prob, se))
         self.stats["anneal_s"] += time.perf_counter() - t0
         self.stats["anneal_run_s"] = self.stats.get("anneal_run_s", 0.0) + t2 - t1
         self.stats["anneal_batches"] = self.stats.get("anneal_batches", 0) + 1
@@ -1228,39 +1226,18 @@ class _EdgePlan:
     phase_ok: np.ndarray
 
 
-def _finish(problem: Any, state: Any, breakdown_fn: Any, candidates: Any,
-            exact_phases: Any, top: int = 16) -> _EdgePlan:
-    """The exact re-check of ``local_plan.plan`` on one edge's final chain state: the
-    ``top`` best distinct V in energy order, the first whose every phase has no collision,
-    no workspace excess and exact (Clarabel) equilibrium; else the best one, infeasible."""
-    import jax
-    import jax.numpy as jnp
+def _finish(problem: Any, state: Any, top: int = 16) -> _EdgePlan:
+    """The exact re-check of ``local_plan.plan`` (``local_plan.select_candidate``) on one
+    edge's final chain state, as an edge plan."""
+    from jaxdex.local_plan import geometry_fields, select_candidate
 
-    from jaxdex.local_plan import geometry_fields
-
-    st, arr = problem.static, problem.arrays
-    cands = candidates(state, top)
-    Vs = np.stack([v for _, v in cands])
-    bds = jax.tree.map(np.asarray, breakdown_fn(st)(arr, jnp.asarray(Vs)))
-    chosen = None
-    for ci in range(len(cands)):
-        bd = {k: v[ci] for k, v in bds.items()}
-        ok_geom = ~bd["collision"] & (bd["workspace"] == 0)
-        if not ok_geom[1:].all() and chosen is not None:
-            continue
-        feas, forces, _, _ = exact_phases(problem, bd)
-        phase_ok = ok_geom & feas
-        goal_ok = bool(np.all(bd["goal"] <= float(arr.goal_tol)))
-        item = (ci, bd, forces, phase_ok, bool(phase_ok.all() and goal_ok))
-        if chosen is None or item[-1]:
-            chosen = item
-        if item[-1]:
-            break
-    ci, bd, forces, phase_ok, ok = chosen
-    g = geometry_fields(arr, bd)
-    return _EdgePlan(ok, np.asarray(st.symbols, dtype=object)[Vs[ci]], g["object_position"],
-                     g["object_quaternion"], g["contact_point"], g["normal"], g["tip_center"],
-                     forces, phase_ok)
+    cands, (ci, bd, _, forces, _, _, phase_ok, goal_ok) = select_candidate(problem, state,
+                                                                           top)
+    g = geometry_fields(problem.arrays, bd)
+    return _EdgePlan(bool(phase_ok.all() and goal_ok),
+                     np.asarray(problem.static.symbols, dtype=object)[cands[ci][1]],
+                     g["object_position"], g["object_quaternion"], g["contact_point"],
+                     g["normal"], g["tip_center"], forces, phase_ok)
 
 
 # ----------------------------------------------------------------------------- public API

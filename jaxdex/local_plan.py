@@ -199,6 +199,36 @@ def _candidates(state: Any, top: int) -> list[tuple[float, np.ndarray]]:
     return out
 
 
+def select_candidate(problem: Problem, state: Any, top: int) -> tuple[list, tuple]:
+    """The exact re-check of the final chain state: the ``top`` best distinct V in energy
+    order, the first whose every phase has no collision, no workspace excess and exact
+    (Clarabel) equilibrium (and goal contacts within tolerance), else the best one.
+
+    Returns (the candidates [(best energy, V (n, k))], (ci, breakdown dict, feasible,
+    forces, total, status, phase_ok, goal_ok) of the chosen one; see
+    :func:`exact_phases`)."""
+    st, arr = problem.static, problem.arrays
+    cands = _candidates(state, top)
+    Vs = np.stack([v for _, v in cands])
+    bds = jax.tree.map(np.asarray, _breakdown_fn(st)(arr, jnp.asarray(Vs)))
+    chosen = None
+    for ci in range(len(cands)):
+        bd = {k: v[ci] for k, v in bds.items()}
+        ok_geom = ~bd["collision"] & (bd["workspace"] == 0)
+        if not ok_geom[1:].all() and chosen is not None:
+            continue
+        feas, forces, total, status = exact_phases(problem, bd)
+        phase_ok = ok_geom & feas
+        goal_ok = bool(np.all(bd["goal"] <= float(arr.goal_tol)))
+        item = (ci, bd, feas, forces, total, status, phase_ok, goal_ok)
+        if chosen is None:
+            chosen = item
+        if phase_ok.all() and goal_ok:
+            chosen = item
+            break
+    return cands, chosen
+
+
 def plan(
     scene: Any,
     *,
@@ -283,27 +313,10 @@ def plan(
     )
     anneal_s = time.perf_counter() - t0
     t1 = time.perf_counter()
-    cands = _candidates(res.state, top)
-    Vs = np.stack([v for _, v in cands])
-    bds = jax.tree.map(np.asarray, _breakdown_fn(st)(arr, jnp.asarray(Vs)))
-    chosen = None
-    for ci in range(len(cands)):
-        bd = {k: v[ci] for k, v in bds.items()}
-        ok_geom = ~bd["collision"] & (bd["workspace"] == 0)
-        if not ok_geom[1:].all() and chosen is not None:
-            continue
-        feas, forces, total, status = exact_phases(problem, bd)
-        phase_ok = ok_geom & feas
-        goal_ok = bool(np.all(bd["goal"] <= float(arr.goal_tol)))
-        item = (ci, bd, feas, forces, total, status, phase_ok, goal_ok)
-        if chosen is None:
-            chosen = item
-        if phase_ok.all() and goal_ok:
-            chosen = item
-            break
-    ci, bd, feas, forces, total, status, phase_ok, goal_ok = chosen
+    cands, (ci, bd, feas, forces, total, status, phase_ok, goal_ok) = select_candidate(
+        problem, res.state, top)
     check_s = time.perf_counter() - t1
-    V = Vs[ci]
+    V = cands[ci][1]
     symbols = np.asarray(st.symbols, dtype=object)
     terms = {
         "energy_relaxed": float(bd["energy"]),
