@@ -38,6 +38,8 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--scenes", type=str, default=None, help="comma list")
     ap.add_argument("--methods", type=str, default=",".join(METHODS))
+    ap.add_argument("--tag", type=str, default="",
+                    help="write plan_quality.TAG.{csv,md,png} (keeps the default tables)")
     a = ap.parse_args()
 
     import jax
@@ -74,7 +76,8 @@ def main() -> int:
                 print(row, flush=True)
                 rows.append(row)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    with open(RESULTS / "plan_quality.csv", "w", newline="") as f:
+    stem = "plan_quality" + (f".{a.tag}" if a.tag else "")
+    with open(RESULTS / f"{stem}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
@@ -103,13 +106,13 @@ def main() -> int:
                 f"{np.median([r['run_s'] for r in rs]):.1f} | "
                 f"{max(r['run_s'] for r in rs):.1f} |"
             )
-    (RESULTS / "plan_quality.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    _plot(rows, scenes, methods)
+    _plot(rows, scenes, methods, stem)
     return 0
 
 
-def _plot(rows: list[dict], scenes: list[str], methods: list[str]) -> None:
+def _plot(rows: list[dict], scenes: list[str], methods: list[str], stem: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -139,7 +142,7 @@ def _plot(rows: list[dict], scenes: list[str], methods: list[str]) -> None:
     axes[1].legend()
     fig.suptitle("local planner at equal evaluation budget")
     fig.tight_layout()
-    fig.savefig(RESULTS / "plan_quality.png", dpi=120)
+    fig.savefig(RESULTS / f"{stem}.png", dpi=120)
 
 
 if __name__ == "__main__":
