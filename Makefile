@@ -32,7 +32,7 @@ test-slow: $(STAMP)
 # 256 chains x 600 steps: feasible on box_3f_rotate in about 2 minutes on 2 cores (the
 # full default, 1024 x 1000, is `jaxdex plan configs/scenes/box_3f_rotate.toml`).
 demo: $(STAMP)
-	$(BIN)/jaxdex plan configs/scenes/box_3f_rotate.toml --chains 256 --steps 600 --chunk 50 \
+	$(BIN)/jaxdex plan configs/scenes/box_3f_rotate.toml --chains 1024 --steps 600 --chunk 50 \
 		--out runs/demo --force
 
 clean:
