@@ -88,12 +88,11 @@ def collision_model(model: str, shape: str, size: tuple[float, ...]) -> tuple[mu
     return m, tuple(pairs), tuple(kinds)
 
 
-def clearance(model: str, joint_names: tuple[str, ...], q: np.ndarray,
-              object_pos: np.ndarray, object_quat: np.ndarray, shape: str,
-              size: tuple[float, ...]) -> Clearance:
-    """Signed distances along a joint path. q (S, d) in ``joint_names`` order (model
-    joints not named stay 0); object_pos (S, 3), object_quat (S, 4) [w, x, y, z]."""
-    m, pairs, kinds = collision_model(model, shape, tuple(float(s) for s in size))
+def _distances(m: mujoco.MjModel, joint_names: tuple[str, ...], q: np.ndarray,
+               object_pos: np.ndarray, object_quat: np.ndarray,
+               pairs: tuple[tuple[int, int], ...]) -> np.ndarray:
+    """mj_geomDistance (S, P) of the geom id pairs at every sample of the joint path q
+    (S, d) with the object (mocap 0) at object_pos (S, 3), object_quat (S, 4)."""
     d = mujoco.MjData(m)
     adr = np.array([m.jnt_qposadr[m.joint(n).id] for n in joint_names])
     q = np.asarray(q, dtype=float)
@@ -106,6 +105,16 @@ def clearance(model: str, joint_names: tuple[str, ...], q: np.ndarray,
         mujoco.mj_kinematics(m, d)
         for p, (g1, g2) in enumerate(pairs):
             out[s, p] = mujoco.mj_geomDistance(m, d, g1, g2, DISTMAX, fromto)
+    return out
+
+
+def clearance(model: str, joint_names: tuple[str, ...], q: np.ndarray,
+              object_pos: np.ndarray, object_quat: np.ndarray, shape: str,
+              size: tuple[float, ...]) -> Clearance:
+    """Signed distances along a joint path. q (S, d) in ``joint_names`` order (model
+    joints not named stay 0); object_pos (S, 3), object_quat (S, 4) [w, x, y, z]."""
+    m, pairs, kinds = collision_model(model, shape, tuple(float(s) for s in size))
+    out = _distances(m, joint_names, q, object_pos, object_quat, pairs)
     names = tuple((m.geom(a).name, m.geom(b).name) for a, b in pairs)
     return Clearance(out, names, kinds)
 
@@ -172,20 +181,9 @@ def contact_gaps(model: str, joint_names: tuple[str, ...], q: np.ndarray,
                  size: tuple[float, ...], tips: tuple[str, ...]) -> np.ndarray:
     """Signed distance (S, k) of each tip sphere geom (``<tip site>_g``) from the object."""
     m, _, _ = collision_model(model, shape, tuple(float(s) for s in size))
-    d = mujoco.MjData(m)
-    adr = np.array([m.jnt_qposadr[m.joint(n).id] for n in joint_names])
-    gid = [m.geom(f"{t}_g").id for t in tips]
     obj = m.geom(OBJECT_GEOM).id
-    out = np.empty((q.shape[0], len(tips)))
-    fromto = np.zeros(6)
-    for s in range(q.shape[0]):
-        d.qpos[adr] = q[s]
-        d.mocap_pos[0] = object_pos[s]
-        d.mocap_quat[0] = object_quat[s]
-        mujoco.mj_kinematics(m, d)
-        for k, g in enumerate(gid):
-            out[s, k] = mujoco.mj_geomDistance(m, d, g, obj, DISTMAX, fromto)
-    return out
+    pairs = tuple((m.geom(f"{t}_g").id, obj) for t in tips)
+    return _distances(m, joint_names, q, object_pos, object_quat, pairs)
 
 
 def audit_run(run: Path, plan: dict | None = None, *, every: int = 5) -> dict:
