@@ -40,7 +40,7 @@ from jaxdex.kernels.force import RelaxedParams, default_params
 
 MU_MARGIN = 0.9
 """Default friction margin: rolling/resting contacts are planned with 0.9 mu."""
-FORCE_WINDOWS = 8
+FORCE_BLOCKS = 8
 """Blocks of the incremental energy's force solve (kernels.energy.block_size): an
 annealing proposal in row j re-solves only the blocks of phases after j (of n / this
 many phases each)."""
@@ -123,7 +123,7 @@ class ProblemStatic:
     n_boxes: int
     symbols: tuple[str, ...]
     n_pseudo: int = 0  # Q pseudo-agent contacts in the force solves (0: arrays are padding)
-    force_windows: int = FORCE_WINDOWS  # phase windows of the incremental force solve
+    force_blocks: int = FORCE_BLOCKS  # blocks of the incremental force solve
 
 
 @dataclass(frozen=True)
@@ -190,7 +190,7 @@ def build_problem(
     cone: str = "soc",
     cold_iters: int = 20,
     warm_iters: int = 8,
-    force_windows: int = FORCE_WINDOWS,
+    force_blocks: int = FORCE_BLOCKS,
     margin: float | None = None,
     goal_tol: float | None = None,
     weights: dict[str, float] | None = None,
@@ -211,8 +211,8 @@ def build_problem(
     ``mu_margin`` in (0, 1] scales the friction coefficients of the agents' rolling and
     resting contacts in the force solves (planning with a friction margin keeps planned
     forces strictly inside the true cones, so they survive the physics check); sliding
-    contacts keep the scene's mu (kinetic friction is what it is). ``force_windows``: see
-    :data:`FORCE_WINDOWS` (1 re-solves every phase on each proposal).
+    contacts keep the scene's mu (kinetic friction is what it is). ``force_blocks``: see
+    :data:`FORCE_BLOCKS` (1 re-solves every phase on each proposal).
     """
     dim = int(scene.dim)
     ps = scene.planner
@@ -349,7 +349,7 @@ def build_problem(
         edges=4 if dim == 3 else 2,
         cold_iters=int(cold_iters),
         warm_iters=int(warm_iters),
-        force_windows=int(force_windows),
+        force_blocks=int(force_blocks),
         n_planes=n_planes,
         n_boxes=n_boxes,
         symbols=symbols,

@@ -274,7 +274,7 @@ def _chain_step(draw, row, st, T, T_base, T_end, max_steps, energy_fn, params, n
 
     draw: (3,) uint32 random bits (agent, symbol offset, acceptance), or the proposal
     (n,k) int32 in random mode. row: () int32 the phase (row of V) proposed in this step,
-    the same for every chain (so an incremental energy re-solves the same phase window
+    the same for every chain (so an incremental energy re-solves the same phase blocks
     in all chains; each chain's proposal is still uniform over the sites).
     """
     n, k = st.V.shape

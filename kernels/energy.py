@@ -39,7 +39,7 @@ Two evaluations of the same energy:
 - :func:`energy_cached` (the annealing ``energy_fn``, see :func:`make_energy_fn`): with a
   per-chain :class:`EnergyCache` (aux) of the last accepted state. With the engine's hint
   ``changed=(j, i)`` only agent i is rolled out again (one agent's rollout instead of k)
-  and only the phases after row j are re-solved (``static.force_windows`` blocks),
+  and only the phases after row j are re-solved (in ``static.force_blocks`` blocks),
   warm-started from the cached forces with ``static.warm_iters`` iterations; without a
   hint (init, random search) everything is recomputed with a cold solve
   (``static.cold_iters``). The relaxed force of
@@ -516,9 +516,9 @@ def energy(static: Any, arr: Any, V: Array) -> tuple[Array, Terms]:
     return combine(arr, t), t
 
 
-def block_size(n: int, windows: int) -> int:
-    """Phases per block of the incremental solve: n split into ``windows`` blocks."""
-    return -(-n // max(1, min(windows, n)))
+def block_size(n: int, blocks: int) -> int:
+    """Phases per block of the incremental solve: n split into ``blocks`` blocks."""
+    return -(-n // max(1, min(blocks, n)))
 
 
 def _solve_window(static: Any, arr: Any, new: EnergyCache, old: EnergyCache, j: Array):
@@ -529,7 +529,7 @@ def _solve_window(static: Any, arr: Any, new: EnergyCache, old: EnergyCache, j: 
     trip count from j: with j shared by all chains (the annealing engine draws one
     phase per step) vmap keeps it a loop, so the work follows the window."""
     n = static.n
-    B = block_size(n, static.force_windows)
+    B = block_size(n, static.force_blocks)
     m = (n - jnp.asarray(j, jnp.int32) + B - 1) // B
 
     def body(b, pf: PhaseForces) -> PhaseForces:

@@ -224,12 +224,12 @@ def test_block_size_covers_every_phase():
 
 
 @pytest.mark.slow
-def test_windowed_solve_keeps_earlier_phases_and_matches_full_solve():
+def test_blocked_solve_keeps_earlier_phases_and_matches_full_solve():
     """A proposal in row j re-solves phase ends j+1..n exactly as a solve of every phase
     would (same warm start), and leaves phases 1..j as cached."""
     sc = _scene([(HX, 0.0), (-HX, 0.0)])
-    pr_w = build_problem(sc, dtype=jnp.float64, force_windows=4)
-    pr_1 = build_problem(sc, dtype=jnp.float64, force_windows=1)
+    pr_w = build_problem(sc, dtype=jnp.float64, force_blocks=4)
+    pr_1 = build_problem(sc, dtype=jnp.float64, force_blocks=1)
     st, arr = pr_w.static, pr_w.arrays
     inc_w = jax.jit(lambda V, c, j, i: ken.energy_cached(st, arr, V, c, (j, i)))
     inc_1 = jax.jit(lambda V, c, j, i: ken.energy_cached(pr_1.static, arr, V, c, (j, i)))
