@@ -198,6 +198,11 @@ class GlobalOptions:
     the other contacts hold) and lands through a touch phase (at the landing point, still
     released) before the place phase loads it, so no force vanishes or appears while a
     fingertip moves.
+    stability: every state must also be a stable hold (:func:`hold_stiffness`): the
+    smallest stiffness of the motions that the sticking contacts leave free (rotation
+    about the line through two contacts, about a single contact) must be at least
+    ``stability`` * |m g| * L; e.g. a two-finger pinch must pass above the centre of mass
+    by 0.05 L. Negative: off (equilibrium only, the session-3 planner).
     """
 
     rot_step: float | None = None
@@ -223,6 +228,7 @@ class GlobalOptions:
     mu_margin: float = MU_MARGIN
     load_transfer: bool = True
     anneal_batch: bool = False
+    stability: float = 0.05
 
 
 @dataclass
@@ -498,6 +504,59 @@ def solve_soc(points: np.ndarray, normals: np.ndarray, mu: np.ndarray, f_min: np
     return _Forces(True, F, float(np.linalg.norm(F, axis=1).sum()))
 
 
+def hold_stiffness(points: np.ndarray, normals: np.ndarray, forces: np.ndarray,
+                   radii: np.ndarray, com: np.ndarray, force_ext: np.ndarray,
+                   planar: bool = False) -> float:
+    """Smallest second-order stiffness (N m / rad^2) of a quasi-static hold against the
+    small motions its sticking point contacts leave free; inf when they leave none.
+
+    points, normals (m, 3) world (normals into the object), forces (m, 3) on the object,
+    radii (m,) contact curvature radii (fingertip radius, 0 for an object corner on a
+    plane), com (3,), force_ext (3,) the constant external force (m g + extra) at the com.
+    The free motions are the null space of the sticking constraints v + w x (p_i - com)
+    = 0 (in the plane: vx, vy, wz); with one or two contacts they are rotations theta about
+    an axis through p_1, and the energy to second order is theta^T H theta / 2 with
+    H = (F.r) I - (F r^T + r F^T) / 2 (r = com - p_1: the external force's work) plus
+    sum_i f_n,i rho_i (I - n_i n_i^T) (rolling on a fingertip of radius rho lifts the
+    object against the contact force: a board on a ball is stable when its centre of mass
+    lies less than rho above the contact). Negative: unstable (an inverted pendulum, e.g.
+    two contacts on a line below the centre of mass); 0: neutral; -inf: not held at all
+    (no contact, or free translations).
+    """
+    P = np.asarray(points, float).reshape(-1, 3)
+    m = len(P)
+    if m == 0:
+        return -math.inf
+    c = np.asarray(com, float)
+    A = np.zeros((3 * m, 6))
+    for i in range(m):
+        x, y, z = P[i] - c
+        A[3 * i: 3 * i + 3, :3] = np.eye(3)
+        A[3 * i: 3 * i + 3, 3:] = [[0, z, -y], [-z, 0, x], [y, -x, 0]]  # -[p - c]x
+    dofs = [0, 1, 5] if planar else list(range(6))
+    rows = [r for r in range(3 * m) if not planar or r % 3 < 2]
+    As = A[np.ix_(rows, dofs)]
+    _, sv, Vt = np.linalg.svd(As)
+    rank = int(np.sum(sv > 1e-9 * max(1.0, float(sv[0]) if sv.size else 1.0)))
+    null = Vt[rank:].T  # (len(dofs), d)
+    if null.shape[1] == 0:
+        return math.inf
+    full = np.zeros((6, null.shape[1]))
+    full[dofs] = null
+    Om = full[3:]  # rotation parts of the free twists
+    if np.linalg.matrix_rank(Om, tol=1e-9) < null.shape[1]:
+        return -math.inf  # a free translation: not held
+    F = np.asarray(force_ext, float)
+    r = c - P[0]
+    H = float(F @ r) * np.eye(3) - 0.5 * (np.outer(F, r) + np.outer(r, F))
+    N = np.asarray(normals, float).reshape(m, 3)
+    fn = np.maximum(np.sum(np.asarray(forces, float).reshape(m, 3) * N, axis=1), 0.0)
+    for i in range(m):
+        H += fn[i] * float(radii[i]) * (np.eye(3) - np.outer(N[i], N[i]))
+    Q, _ = np.linalg.qr(Om)
+    return float(np.linalg.eigvalsh(Q.T @ H @ Q).min())
+
+
 # ----------------------------------------------------------------------------- the planner
 
 
@@ -708,9 +767,17 @@ class GlobalPlanner:
                 F[ai] = r.forces[: len(ai)]
                 for q, f in zip(ps, r.forces[len(ai):], strict=True):
                     oc.append({**q, "force": np.asarray(f, float)})
-            res = _Eval(bool(r.feasible), F, oc, float(r.total) if r.feasible else math.inf,
-                        "" if r.feasible else
-                        "no equilibrium")
+            why = "" if r.feasible else "no equilibrium"
+            if r.feasible and self.opt.stability >= 0:
+                on = np.linalg.norm(r.forces, axis=1) > 1e-6
+                on[: len(ai)] = True  # agents press with at least f_min
+                rad = np.concatenate([self.radius[ai], np.zeros(len(ps))])
+                kmin = hold_stiffness(P[on], N[on], r.forces[on], rad[on], com,
+                                      self.wrench[:3], planar=self.dim == 2)
+                if kmin < self.opt.stability * float(np.linalg.norm(self.wrench[:3])) * self.L:
+                    why = "unstable hold"
+                    self.stats["unstable"] = self.stats.get("unstable", 0) + 1
+            res = _Eval(not why, F, oc, float(r.total) if not why else math.inf, why)
         self._cache[key] = res
         return res
 
