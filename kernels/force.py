@@ -333,6 +333,7 @@ def solve_relaxed(
     smooth: bool = False,
     adapt_every: int = 0,
     method: str = "ipm",
+    tile: int = 0,
 ) -> RelaxedResult:
     """Relaxed contact-force solve, batched over leading axes ``...``.
 
@@ -342,8 +343,15 @@ def solve_relaxed(
     ``iters`` fixed iterations (static). Returns RelaxedResult (see class doc).
     Recommended (IPM): iters=20 cold, 8 warm (see benchmarks/results/force.md). The IPM
     ``dual`` field is zeros (kept for the interface; ADMM stores its scaled dual there).
+    ``tile`` (static): 0 solves the flattened batch B as one wide vectorised problem; a
+    positive value pads B to a multiple of ``tile`` (repeating the last problem, results
+    dropped) and solves the (B/tile, tile) tiles one after another under ``lax.map``, so
+    each tile's working set stays in cache (same arithmetic per problem; measured in
+    benchmarks/results/force.md). Batches of at most ``tile`` problems run unpadded.
     Call under jit (e.g. ``jax.jit(solve_relaxed, static_argnames=("iters", ...))``).
     """
+    if tile < 0:
+        raise ValueError(f"solve_relaxed: tile = {tile!r}: expected an integer >= 0")
     if cone != "soc":
         raise ValueError(f"solve_relaxed: cone = {cone!r}: only 'soc' is supported")
     points = jnp.asarray(points)
@@ -379,26 +387,46 @@ def solve_relaxed(
         extra.append(jnp.asarray(init_u, dt))
     ptail = [jnp.asarray(x, dt) for x in p]
     lead, flat = _batch(arrays + extra + ptail, tails + [2] * len(extra) + [0] * len(p))
-    points, normals, mu, wrench, com, f_min, slip, active = flat[:8]
+    if method not in ("ipm", "admm"):
+        raise ValueError(f"solve_relaxed: method = {method!r}: expected 'ipm' or 'admm'")
     rest = flat[8:]
     if init_f is not None:
         init_f, rest = rest[0], rest[1:]
     if init_u is not None:
         init_u, rest = rest[0], rest[1:]
-    rho, alpha, tol, reg, eps, bar0, bar_end, bar_warm, penalty, c0 = rest
 
-    eps2 = (eps * eps) if smooth else jnp.zeros_like(eps)
-    if method == "ipm":
-        return _ipm_solve(
-            (points, normals, mu, wrench, com, f_min, slip, active.astype(dt), penalty, eps2, reg,
-             0.9 * tol),
-            init_f, bar0, bar_end, bar_warm, tol, eps, iters, planar, smooth, lead, c0,
-        )
-    if method != "admm":
-        raise ValueError(f"solve_relaxed: method = {method!r}: expected 'ipm' or 'admm'")
-    pre = _prepare(points, normals, mu, wrench, com, f_min, slip, active, reg, planar)
-    z, u = _admm_run(pre, init_f, init_u, rho, alpha, eps2, planar, iters, adapt_every, dt)
-    return _finish(pre, z, u, tol, eps, smooth, lead)
+    def run(problem, init_f, init_u, rest):
+        """Solve flattened problems (n, ...) -> RelaxedResult with leading axis n."""
+        points, normals, mu, wrench, com, f_min, slip, active = problem
+        rho, alpha, tol, reg, eps, bar0, bar_end, bar_warm, penalty, c0 = rest
+        n = (points.shape[0],)
+        eps2 = (eps * eps) if smooth else jnp.zeros_like(eps)
+        if method == "ipm":
+            return _ipm_solve(
+                (points, normals, mu, wrench, com, f_min, slip, active.astype(dt), penalty,
+                 eps2, reg, 0.9 * tol),
+                init_f, bar0, bar_end, bar_warm, tol, eps, iters, planar, smooth, n, c0,
+            )
+        pre = _prepare(points, normals, mu, wrench, com, f_min, slip, active, reg, planar)
+        z, u = _admm_run(pre, init_f, init_u, rho, alpha, eps2, planar, iters, adapt_every, dt)
+        return _finish(pre, z, u, tol, eps, smooth, n)
+
+    args = (tuple(flat[:8]), init_f, init_u, tuple(rest))
+    B = flat[0].shape[0]
+    if tile and B > tile:
+        nt = -(-B // tile)
+        pad = nt * tile - B
+
+        def to_tiles(a):
+            if pad:
+                a = jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)])
+            return a.reshape((nt, tile) + a.shape[1:])
+
+        out = lax.map(lambda xs: run(*xs), jax.tree.map(to_tiles, args))
+        out = jax.tree.map(lambda a: a.reshape((nt * tile,) + a.shape[2:])[:B], out)
+    else:
+        out = run(*args)
+    return jax.tree.map(lambda a: a.reshape(lead + a.shape[1:]), out)
 
 
 def _admm_run(pre, init_f, init_u, rho, alpha, eps2, planar, iters, adapt_every, dt):
@@ -492,7 +520,8 @@ def _finish(pre, z, u, tol, eps, smooth, lead):
 
 
 solve_relaxed_jit = jax.jit(
-    solve_relaxed, static_argnames=("iters", "cone", "planar", "smooth", "adapt_every", "method")
+    solve_relaxed,
+    static_argnames=("iters", "cone", "planar", "smooth", "adapt_every", "method", "tile"),
 )
 
 
