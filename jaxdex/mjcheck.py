@@ -56,6 +56,7 @@ from jaxdex.scene import Scene, load_scene, quat_to_matrix
 from jaxdex.timing import quat_angle, quat_mul, read_trajectory_csv, slerp
 
 SUPPORTED = ("sphere", "box", "cylinder", "ellipsoid")
+SUPPORTED_2D = ("rectangle", "disk")  # rectangles with corner_radius 0
 BACKENDS = ("mjx", "mujoco")
 
 
@@ -114,6 +115,8 @@ class Problem:
     rot_damping: float = 0.2
     contact_dist: float = 2e-4
     cone_ratio: float = float("nan")  # max |f_t| / (mu f_n) over the planned forces
+    planar: bool = False   # 2D scene: planar joints (qpos: object x, y, yaw; tips x, y, yaw)
+    qinit: np.ndarray | None = None  # 2D: initial qpos (3 + 3 k,) (bodies at the origin)
 
 
 # ----------------------------------------------------------------------------- model
@@ -145,17 +148,56 @@ def _geom_size(shape: str, size: Mapping) -> str:
     return " ".join(f"{float(x):.9g}" for x in v)
 
 
+def _pad3(v: Any) -> np.ndarray:
+    a = np.asarray(v, float).reshape(-1)
+    return np.concatenate([a, np.zeros(3 - len(a))]) if len(a) < 3 else a.copy()
+
+
+def _yaw(q: np.ndarray) -> np.ndarray:
+    """Rotation angle about z (rad) of quaternions (..., 4) [w, x, y, z] about z."""
+    q = np.asarray(q, float)
+    return 2.0 * np.arctan2(q[..., 3], q[..., 0])
+
+
 def _vs(v: Any) -> str:
     return " ".join(f"{float(x):.9g}" for x in np.asarray(v, float).reshape(-1))
+
+
+def _slab(scene: Scene, radii: np.ndarray) -> float:
+    """Half thickness (m) along z of the 2D object and box obstacles in the MJCF model."""
+    return 2.0 * float(np.max(radii)) if len(radii) else 0.02
+
+
+def _planar_object(scene: Scene, radii: np.ndarray) -> tuple[str, dict]:
+    """3D MuJoCo primitive (type, size dict) of a 2D object: rectangle -> box, disk ->
+    cylinder along z, both ``_slab`` thick (tips are spheres at z = 0, so every contact
+    lies in the plane z = 0 with an in-plane normal)."""
+    obj, hz = scene.object, _slab(scene, radii)
+    if obj.shape == "rectangle":
+        h = np.asarray(obj.size["half_extents"], float)
+        return "box", {"half_extents": [float(h[0]), float(h[1]), hz]}
+    return "cylinder", {"radius": float(obj.size["radius"]), "half_length": hz}
+
+
+def _planar_joints(prefix: str) -> list[str]:
+    return [f'      <joint name="{prefix}_x" type="slide" axis="1 0 0"/>',
+            f'      <joint name="{prefix}_y" type="slide" axis="0 1 0"/>',
+            f'      <joint name="{prefix}_yaw" type="hinge" axis="0 0 1"/>']
 
 
 def build_xml(scene: Scene, radii: np.ndarray, mus: np.ndarray, start: np.ndarray,
               tip_q0: np.ndarray, q0: np.ndarray, cfg: CheckConfig) -> str:
     """MJCF text: object (free), k free tip spheres at start (k, 3) / tip_q0 (k, 4)
-    (driven by applied wrenches), static obstacles."""
+    (driven by applied wrenches), static obstacles. 2D scenes (``scene.dim == 2``): the
+    object and the tips are bodies at the origin on planar joints (slide x, slide y, hinge
+    z; the caller sets their initial qpos, ``Problem.qinit``), the object a box /
+    cylinder slab, walls (plane obstacles) vertical planes, box obstacles slabs."""
     obj = scene.object
+    planar = int(scene.dim) == 2
     dt = cfg.timestep
-    inert = _inertia(obj.shape, obj.size, obj.mass)
+    shape, size = _planar_object(scene, radii) if planar else (obj.shape, obj.size)
+    inert = _inertia(shape, size, obj.mass)
+    hz = _slab(scene, radii)
     lines = [
         '<mujoco model="jaxdex_check">',
         f'  <option timestep="{dt}" gravity="{_vs(scene.gravity)}" cone="elliptic" '
@@ -168,25 +210,34 @@ def build_xml(scene: Scene, radii: np.ndarray, mus: np.ndarray, start: np.ndarra
     for o in scene.obstacles:
         if o.shape == "plane":
             lines.append(f'    <geom name="obs_{o.name}" type="plane" size="0 0 1" '
-                         f'pos="{_vs(o.point)}" zaxis="{_vs(o.normal)}" '
+                         f'pos="{_vs(_pad3(o.point))}" zaxis="{_vs(_pad3(o.normal))}" '
                          f'friction="{o.mu:.9g} 0.005 0.0001" contype="1" conaffinity="0"/>')
         else:
-            lines.append(f'    <geom name="obs_{o.name}" type="box" pos="{_vs(o.position)}" '
-                         f'quat="{_vs(o.quaternion)}" size="{_vs(o.half_extents)}" '
+            he = _pad3(o.half_extents)
+            if planar:
+                he[2] = hz
+            lines.append(f'    <geom name="obs_{o.name}" type="box" '
+                         f'pos="{_vs(_pad3(o.position))}" '
+                         f'quat="{_vs(o.quaternion)}" size="{_vs(he)}" '
                          f'friction="{o.mu:.9g} 0.005 0.0001" contype="1" conaffinity="0"/>')
+    if planar:
+        lines += ['    <body name="object" pos="0 0 0">', *_planar_joints("object")]
+    else:
+        lines += [f'    <body name="object" pos="{_vs(q0[:3])}" quat="{_vs(q0[3:7])}">',
+                  '      <freejoint name="object"/>']
     lines += [
-        f'    <body name="object" pos="{_vs(q0[:3])}" quat="{_vs(q0[3:7])}">',
-        '      <freejoint name="object"/>',
-        f'      <inertial pos="{_vs(obj.com)}" mass="{obj.mass:.9g}" '
+        f'      <inertial pos="{_vs(_pad3(obj.com))}" mass="{obj.mass:.9g}" '
         f'diaginertia="{_vs(inert)}"/>',
-        f'      <geom name="object" type="{obj.shape}" size="{_geom_size(obj.shape, obj.size)}" '
+        f'      <geom name="object" type="{shape}" size="{_geom_size(shape, size)}" '
         'friction="0 0 0" contype="1" conaffinity="1" condim="3"/>',
         "    </body>",
     ]
     for i in range(len(radii)):
+        lines += ([f'    <body name="tip{i}" pos="0 0 0">', *_planar_joints(f"tip{i}")]
+                  if planar else
+                  [f'    <body name="tip{i}" pos="{_vs(start[i])}" quat="{_vs(tip_q0[i])}">',
+                   f'      <freejoint name="tip{i}"/>'])
         lines += [
-            f'    <body name="tip{i}" pos="{_vs(start[i])}" quat="{_vs(tip_q0[i])}">',
-            f'      <freejoint name="tip{i}"/>',
             f'      <inertial pos="0 0 0" mass="{cfg.tip_mass:.9g}" '
             f'diaginertia="{_vs([cfg.tip_inertia] * 3)}"/>',
             f'      <geom name="tip{i}" type="sphere" size="{radii[i]:.9g}" '
@@ -240,7 +291,13 @@ def build_problem(run_dir: str | Path, cfg: CheckConfig = DEFAULT_CONFIG) -> Pro
     run_dir = Path(run_dir)
     scene, plan, traj = _load(run_dir)
     where = str(run_dir / "plan.json")
-    if scene.object.shape not in SUPPORTED:
+    planar = int(scene.dim) == 2
+    if planar:
+        rc = float(dict(scene.object.size).get("corner_radius", 0.0) or 0.0)
+        if scene.object.shape not in SUPPORTED_2D or rc > 0:
+            raise NotImplementedError(scene.object.shape + (" (rounded)" if rc > 0 else "")
+                                      + " in 2D")
+    elif scene.object.shape not in SUPPORTED:
         raise NotImplementedError(scene.object.shape)
     phases = plan["phases"]
     P = len(phases)
@@ -322,6 +379,11 @@ def build_problem(run_dir: str | Path, cfg: CheckConfig = DEFAULT_CONFIG) -> Pro
     tq = slerp(tq_p[j0].reshape(-1, 4), tq_p[j1].reshape(-1, 4),
                np.repeat(s[:, 0, 0], k)).reshape(S, k, 4)
     xml = build_xml(scene, radii, mus, traj["centres"][0], tq_p[0], q0, cfg)
+    qinit = None
+    if planar:  # object x, y, yaw, then every tip's x, y, yaw (unwrapped later by MuJoCo)
+        qinit = np.concatenate([[q0[0], q0[1], _yaw(q0[3:7])]] + [
+            [traj["centres"][0][i][0], traj["centres"][0][i][1], _yaw(tq_p[0][i])]
+            for i in range(k)])
     lead = 0.0
     if traj["phase"] is not None and np.any(traj["phase"] > 0):
         lead = float(traj["t"][max(int(np.argmax(traj["phase"] > 0)) - 1, 0)])
@@ -330,7 +392,7 @@ def build_problem(run_dir: str | Path, cfg: CheckConfig = DEFAULT_CONFIG) -> Pro
     return Problem(xml, k, dt, tr, cen, gain, f, ref_pos, ref_quat, q0, ms, fs, tq, vel,
                    np.asarray(scene.gravity, float), min(lead, 0.1), names, cfg.damping,
                    cfg.kr, cfg.rot_damping, cfg.contact_dist,
-                   float(np.max(cone)) if cone.size else float("nan"))
+                   float(np.max(cone)) if cone.size else float("nan"), planar, qinit)
 
 
 def _ang_vel(q: np.ndarray, dt: float) -> np.ndarray:
@@ -375,6 +437,27 @@ def _model(xml: str) -> Any:
     return mujoco.MjModel.from_xml_string(xml)
 
 
+def _model_of(pb: Problem) -> Any:
+    """Compiled model of pb (2D: bodies at the origin, qpos0 = 0, so a slide / hinge qpos
+    is the absolute x, y, yaw; the initial state ``pb.qinit`` is set in the data)."""
+    return _model(pb.xml)
+
+
+def _free_state(xp, qpos, qvel, k: int, planar: bool):
+    """(qpos (7 + 7 k,), qvel (6 + 6 k,)) in the free-joint layout (object, then tips: pos,
+    quat; lin. vel, ang. vel) of a state; 2D planar-joint states (x, y, yaw per body) are
+    mapped to z = 0 and rotations about z (xp = np or jnp)."""
+    if not planar:
+        return qpos, qvel
+    qp = qpos.reshape(k + 1, 3)
+    qv = qvel.reshape(k + 1, 3)
+    z = xp.zeros_like(qp[:, :1])
+    half = 0.5 * qp[:, 2:3]
+    q7 = xp.concatenate([qp[:, :2], z, xp.cos(half), z, z, xp.sin(half)], axis=1)
+    v6 = xp.concatenate([qv[:, :2], z, z, z, qv[:, 2:3]], axis=1)
+    return q7.reshape(-1), v6.reshape(-1)
+
+
 def _wrench(xp, qpos, qvel, c, K, f, qr, vr, mg, pb: Problem):
     """Applied wrenches (k, 6) on the tips from their free-joint state (xp = np or jnp):
     stiffness K to the planned centre c, feed-forward force f, damping of the velocity
@@ -403,7 +486,7 @@ def run_mujoco(pb: Problem) -> tuple[np.ndarray, np.ndarray]:
     object contacts within contact_dist (B, S + 1) (index 0 = start)."""
     import mujoco
 
-    m = _model(pb.xml)
+    m = _model_of(pb)
     ob, tips, fric, og = _ids(m, pb.k)
     B = len(pb.mass_scale)
     S = len(pb.centre)
@@ -419,14 +502,17 @@ def run_mujoco(pb: Problem) -> tuple[np.ndarray, np.ndarray]:
         m.body_inertia[ob] *= pb.mass_scale[b]
         m.geom_friction[fric, 0] *= pb.friction_scale[b]
         d = mujoco.MjData(m)
+        if pb.qinit is not None:
+            d.qpos[:] = pb.qinit
         mujoco.mj_forward(m, d)
-        poses[b, 0] = d.qpos[:7]
+        poses[b, 0] = _free_state(np, d.qpos, d.qvel, pb.k, pb.planar)[0][:7]
         ncon[b, 0] = _count_c(d, og, pb.contact_dist)
         for s in range(S):
-            d.xfrc_applied[tips] = _wrench(np, d.qpos, d.qvel, pb.centre[s], pb.gain[s],
+            qp, qv = _free_state(np, d.qpos, d.qvel, pb.k, pb.planar)
+            d.xfrc_applied[tips] = _wrench(np, qp, qv, pb.centre[s], pb.gain[s],
                                            pb.force[s], pb.tip_quat[s], pb.vel[s], mg, pb)
             mujoco.mj_step(m, d)
-            poses[b, s + 1] = d.qpos[:7]
+            poses[b, s + 1] = _free_state(np, d.qpos, d.qvel, pb.k, pb.planar)[0][:7]
             ncon[b, s + 1] = _count_c(d, og, pb.contact_dist)
     return poses, ncon
 
@@ -457,18 +543,20 @@ def _mjx_chunk(pb_static: tuple):
 
     mjx = _import_mjx()
 
-    damping, kr, rot_damping = pb_static
+    damping, kr, rot_damping, planar = pb_static
     consts = Problem.__new__(Problem)
     consts.damping, consts.kr, consts.rot_damping = damping, kr, rot_damping
 
     def one(mx, d, centre, gain, force, tquat, vel, tips, mg, og, cdist):
         def body(d, inp):
             c, K, f, qr, vr = inp
-            w = _wrench(jnp, d.qpos, d.qvel, c, K, f, qr, vr, mg, consts)
+            k = c.shape[0]
+            qp, qv = _free_state(jnp, d.qpos, d.qvel, k, planar)
+            w = _wrench(jnp, qp, qv, c, K, f, qr, vr, mg, consts)
             d = mjx.step(mx, d.replace(xfrc_applied=d.xfrc_applied.at[tips].set(w)))
             con = d._impl.contact
             hit = ((con.geom[:, 0] == og) | (con.geom[:, 1] == og)) & (con.dist < cdist)
-            return d, (d.qpos[:7], jnp.sum(hit))
+            return d, (_free_state(jnp, d.qpos, d.qvel, k, planar)[0][:7], jnp.sum(hit))
         return jax.lax.scan(body, d, (centre, gain, force, tquat, vel))
 
     def batched(mx, axes, d, centre, gain, force, tquat, vel, tips, mg, og, cdist):
@@ -498,7 +586,7 @@ def run_mjx(pb: Problem, chunk: int = 100) -> tuple[np.ndarray, np.ndarray]:
 
     mjx = _import_mjx()
 
-    m = _model(pb.xml)
+    m = _model_of(pb)
     ob, tips, fric, og = _ids(m, pb.k)
     B = len(pb.mass_scale)
     S = len(pb.centre)
@@ -515,6 +603,8 @@ def run_mjx(pb: Problem, chunk: int = 100) -> tuple[np.ndarray, np.ndarray]:
     axes = jax.tree.map(lambda _: None, mx).tree_replace(
         {"body_mass": 0, "body_inertia": 0, "geom_friction": 0})
     d0 = mjx.make_data(mx)
+    if pb.qinit is not None:
+        d0 = d0.replace(qpos=jnp.asarray(pb.qinit, dtype))
     d0 = jax.tree.map(lambda x: jnp.broadcast_to(x, (B,) + jnp.shape(x)), d0)
     d0 = jax.vmap(mjx.forward, in_axes=(axes, 0))(mxb, d0)
     mg = -m.body_mass[tips[0]] * pb.gravity
@@ -527,10 +617,12 @@ def run_mjx(pb: Problem, chunk: int = 100) -> tuple[np.ndarray, np.ndarray]:
 
     cen, gain, frc, tq, vel = (padded(x) for x in (pb.centre, pb.gain, pb.force, pb.tip_quat,
                                                     pb.vel))
-    fn = _mjx_chunk((float(pb.damping), float(pb.kr), float(pb.rot_damping)))
+    fn = _mjx_chunk((float(pb.damping), float(pb.kr), float(pb.rot_damping), bool(pb.planar)))
     c0 = d0._impl.contact
     hit0 = ((c0.geom[..., 0] == og) | (c0.geom[..., 1] == og)) & (c0.dist < pb.contact_dist)
-    poses, ncon = [np.asarray(d0.qpos[:, None, :7])], [np.asarray(jnp.sum(hit0, -1))[:, None]]
+    p0 = np.stack([_free_state(np, q, v, pb.k, pb.planar)[0][:7]
+                   for q, v in zip(np.asarray(d0.qpos), np.asarray(d0.qvel), strict=True)])
+    poses, ncon = [p0[:, None]], [np.asarray(jnp.sum(hit0, -1))[:, None]]
     d = d0
     args = (jnp.asarray(tips), jnp.asarray(mg, dtype), og, jnp.asarray(pb.contact_dist, dtype))
     for c in range(nchunk):
@@ -631,7 +723,8 @@ def check_run(run_dir: str | Path, cfg: CheckConfig = DEFAULT_CONFIG) -> dict:
     except NotImplementedError as exc:
         return {"pass": False, "nominal_pass": False, "supported": False,
                 "error": f"object shape {exc} is not supported by the check "
-                         f"(supported: {', '.join(SUPPORTED)})", "backend": cfg.backend}
+                         f"(supported: {', '.join(SUPPORTED)}; 2D: {', '.join(SUPPORTED_2D)} "
+                         "without rounded corners)", "backend": cfg.backend}
     out, _, _ = check_problem(pb, cfg)
     head = {"pass": out.pop("pass"), "backend": cfg.backend, "supported": True,
             "duration": float(pb.t[-1]), "steps": len(pb.centre),
@@ -765,6 +858,6 @@ def perturb_run(src: str | Path, dst: str | Path, kind: str, *, agent: int = 0,
     return dst
 
 
-__all__ = ["BACKENDS", "PERTURBATIONS", "SUPPORTED", "CheckConfig", "Problem", "build_problem",
-           "build_xml", "check_config", "check_problem", "check_run", "demo_run", "errors",
-           "perturb_run", "run_mjx", "run_mujoco", "verdict"]
+__all__ = ["BACKENDS", "PERTURBATIONS", "SUPPORTED", "SUPPORTED_2D", "CheckConfig", "Problem",
+           "build_problem", "build_xml", "check_config", "check_problem", "check_run",
+           "demo_run", "errors", "perturb_run", "run_mjx", "run_mujoco", "verdict"]

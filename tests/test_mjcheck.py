@@ -150,3 +150,84 @@ def test_forces_on_cone_edge_fail_with_warning(runs, tmp_path):
     v = check_run(tmp_path, C)
     assert v["max_cone_ratio"] == pytest.approx(1.0, abs=1e-3)
     assert not v["pass"] and any("cone edge" in s for s in v["warnings"])
+
+
+# ----------------------------------------------------------------------------- 2D scenes
+
+
+@pytest.fixture(scope="module")
+def runs2d(tmp_path_factory):
+    """The first turn of a planar_wall global plan (a rectangle turned 30 deg in the plane
+    by a diagonal two-disk pinch; forces from the planner's Clarabel solve), and controls."""
+    from pathlib import Path
+
+    from jaxdex import global_plan
+    from jaxdex.planjson import plan_to_dict, write_plan
+    from jaxdex.timing import write_trajectory_csv
+
+    scene_file = Path(__file__).resolve().parents[1] / "configs/scenes/planar_wall.toml"
+    root = tmp_path_factory.mktemp("runs2d")
+    gp = global_plan.plan(scene_file, seed=0, anneal_edges=0)
+    d = plan_to_dict(gp)
+    d["phases"] = d["phases"][:3]
+    assert all(a["mode"] == "0" for ph in d["phases"] for a in ph["agents"])
+    out = root / "turn"
+    out.mkdir()
+    (out / "scene.toml").write_text(scene_file.read_text())
+    write_plan(out / "plan.json", d)
+    write_trajectory_csv(out / "trajectory.csv", d, dt=0.005)
+    runs = {"turn": out}
+    for kind in ("no_friction", "off"):
+        runs[kind] = perturb_run(out, root / kind, kind)
+    return runs
+
+
+def test_2d_model_is_planar(runs2d):
+    """Planar joints: the object and each tip have x, y, yaw only; the rectangle's yaw
+    inertia is the closed form m (a^2 + b^2) / 3 (half sides a, b)."""
+    pb = build_problem(runs2d["turn"], C)
+    m = mujoco.MjModel.from_xml_string(pb.xml)
+    assert m.nq == m.nv == 3 * (1 + pb.k) and pb.planar
+    types = set(m.jnt_type.tolist())
+    assert types == {int(mujoco.mjtJoint.mjJNT_SLIDE), int(mujoco.mjtJoint.mjJNT_HINGE)}
+    ob = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object")
+    assert np.isclose(m.body_inertia[ob][2], 0.1 * (0.04 ** 2 + 0.025 ** 2) / 3, rtol=1e-6)
+    assert np.isclose(pb.qinit[2], 0.0) and np.allclose(pb.qinit[:2], [0.0, 0.1])
+
+
+def test_2d_plan_passes_and_controls_fail_mujoco(runs2d):
+    v = check_run(runs2d["turn"], C)
+    assert v["supported"] and v["pass"], v["worlds"][0]
+    assert v["nominal_ang_error_deg"] < 1.5 and v["nominal_pos_error"] < 1e-3
+    for kind in ("no_friction", "off"):
+        w = check_run(runs2d[kind], C)
+        assert w["supported"] and not w["pass"], kind
+
+
+def test_2d_rounded_rectangle_is_unsupported(runs2d, tmp_path):
+    import shutil
+
+    for f in ("plan.json", "trajectory.csv"):
+        shutil.copy(runs2d["turn"] / f, tmp_path / f)
+    text = (runs2d["turn"] / "scene.toml").read_text().replace(
+        "half_extents = [0.04, 0.025]", "half_extents = [0.04, 0.025]\ncorner_radius = 0.005", 1)
+    (tmp_path / "scene.toml").write_text(text)
+    v = check_run(tmp_path, C)
+    assert v["supported"] is False and "rounded" in v["error"]
+
+
+@pytest.mark.slow
+def test_2d_mjx_agrees_with_mujoco(runs2d):
+    """Same verdicts; pose-error traces within 1.5 mm / 1 deg (measured: 0.88 mm, 0.54 deg;
+    MJX's sphere-box collider and solver differ from C MuJoCo's in detail)."""
+    for name in ("turn", "no_friction"):
+        out = {}
+        for be in ("mujoco", "mjx"):
+            cfg = check_config(backend=be, randomise=0)
+            pb = build_problem(runs2d[name], cfg)
+            v, poses, _ = check_problem(pb, cfg)
+            out[be] = (v, *errors(pb, poses))
+        (vc, pc, ac), (vm, pm, am) = out["mujoco"], out["mjx"]
+        assert [w["pass"] for w in vc["worlds"]] == [w["pass"] for w in vm["worlds"]], name
+        if name == "turn":
+            assert vc["pass"] and np.max(np.abs(pc - pm)) < 1.5e-3 and np.max(np.abs(ac - am)) < 1.0
