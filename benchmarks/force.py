@@ -28,38 +28,44 @@ import numpy as np
 KS = (2, 3, 4, 6)
 SHAPES = {3: ("sphere", "box", "cylinder", "ellipsoid"), 2: ("disk", "rectangle")}
 COLD, WARM = 20, 8  # the planner's cold / warm iterations (jaxdex.problem)
-FIELDS = ["solver", "dtype", "dim", "k", "metric", "value", "batch", "iters"]
+FIELDS = ["solver", "dtype", "dim", "k", "metric", "value", "batch", "iters", "tile", "layout"]
+TILES = (8, 16, 32, 64)  # tile sizes compared with the wide layout (solve_relaxed(tile=...))
+CLAR_N = 200  # Clarabel problems re-timed next to every throughput measurement
 
 
-def clarabel(pr: dict) -> tuple[np.ndarray, np.ndarray, float, float, float]:
-    """Clarabel SOCP one problem at a time: feasible, total and seconds per problem of
-    solve_exact end to end, of its set-up alone (build_exact) and of the Clarabel call alone
-    (DefaultSolver(...).solve() on the prepared matrices)."""
+def clarabel(pr: dict, limit: int | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Clarabel SOCP one problem at a time (the first ``limit`` problems): feasible, total and
+    seconds per problem, wall and CPU (``time.process_time``), of solve_exact end to end
+    (``e2e``), of its Python set-up alone (build_exact, ``setup``) and of the Clarabel call
+    alone on the prepared matrices (DefaultSolver(...) construction + solve(), ``solver``)."""
     import clarabel as cl
 
     from jaxdex.force import ExactProblem, build_exact, solve_exact
 
-    n = len(pr["mu"])
+    n = len(pr["mu"]) if limit is None else min(limit, len(pr["mu"]))
     feas, tot = np.zeros(n, bool), np.zeros(n)
     args = [(pr["points"][i], pr["normals"][i], pr["mu"][i], pr["wrench"][i]) for i in range(n)]
     kws = [dict(com=pr["com"][i], f_min=pr["f_min"][i], cone="soc") for i in range(n)]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(n):
         r = solve_exact(*args[i], **kws[i])
         feas[i], tot[i] = r.feasible, r.total
-    e2e = (time.perf_counter() - t0) / max(n, 1)
+    sec = {"e2e_wall": time.perf_counter() - t0, "e2e_cpu": time.process_time() - c0}
     settings = cl.DefaultSettings()
     settings.verbose = False
-    t_build = t_solve = 0.0
+    t_build = t_solve = c_build = c_solve = 0.0
     for i in range(n):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         pb = build_exact(*args[i], **kws[i])
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         if isinstance(pb, ExactProblem):
             cl.DefaultSolver(pb.P, pb.q, pb.A, pb.b, pb.cones, settings).solve()
         t_solve += time.perf_counter() - t1
+        c_solve += time.process_time() - c1
         t_build += t1 - t0
-    return feas, tot, e2e, t_build / max(n, 1), t_solve / max(n, 1)
+        c_build += c1 - c0
+    sec.update(setup_wall=t_build, setup_cpu=c_build, solver_wall=t_solve, solver_cpu=c_solve)
+    return feas, tot, {key: v / max(n, 1) for key, v in sec.items()}
 
 
 def accuracy(pr, feas_ref, tot_ref, res) -> dict[str, float]:
@@ -154,12 +160,13 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[dict] = []
     t_start = time.perf_counter()
     load0 = os.getloadavg()
-    solve = jax.jit(solve_relaxed, static_argnames=("iters", "planar"))
+    solve = jax.jit(solve_relaxed, static_argnames=("iters", "planar", "tile"))
 
-    def call(pr, dt, iters, planar, init=None):
+    def call(pr, dt, iters, planar, init=None, tile=0):
         a = [jnp.asarray(pr[x], dt) for x in ("points", "normals", "mu", "wrench", "com", "f_min")]
         act = pr.get("active")
-        return solve(*a, None, act, default_params(), iters=iters, planar=planar, init=init)
+        return solve(*a, None, act, default_params(), iters=iters, planar=planar, init=init,
+                     tile=tile)
 
     def add(solver, metric, value, **kw):
         rows.append(dict(solver=solver, metric=metric, value=value, **kw))
@@ -170,14 +177,16 @@ def main(argv: list[str] | None = None) -> int:
     for dim in (3, 2):
         for k in KS:
             pr = random_problems(10 * k + dim, per, k, shapes=SHAPES[dim])
-            feas, tot, sec, s_build, s_solve = clarabel(pr)
+            feas, tot, sec = clarabel(pr)
             sets[dim, k] = (pr, feas, tot)
-            add("clarabel_soc", "us_per_problem", sec * 1e6, dim=dim, k=k, batch=1)
-            add("clarabel_soc", "setup_us_per_problem", s_build * 1e6, dim=dim, k=k, batch=1)
-            add("clarabel_soc", "solver_us_per_problem", s_solve * 1e6, dim=dim, k=k, batch=1)
+            for part in ("e2e", "setup", "solver"):
+                for clock in ("wall", "cpu"):
+                    add("clarabel_soc", f"{part}_us_per_problem_{clock}",
+                        sec[f"{part}_{clock}"] * 1e6, dim=dim, k=k, batch=1)
             add("clarabel_soc", "feasible_fraction", float(feas.mean()), dim=dim, k=k)
-            print(f"clarabel {dim}D k={k}: {sec * 1e6:.0f} us end to end (set-up "
-                  f"{s_build * 1e6:.0f}, solver {s_solve * 1e6:.0f}), feasible {feas.mean():.2f}",
+            print(f"clarabel {dim}D k={k}: end to end {sec['e2e_cpu'] * 1e6:.0f} us CPU "
+                  f"({sec['e2e_wall'] * 1e6:.0f} wall), set-up {sec['setup_cpu'] * 1e6:.0f}, "
+                  f"solver {sec['solver_cpu'] * 1e6:.0f} us CPU, feasible {feas.mean():.2f}",
                   file=sys.stderr)
     padded = {dim: cat([pad(sets[dim, k][0], max(KS)) for k in KS]) for dim in (3, 2)}
     for dtn in ("float64", "float32"):
@@ -235,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
             nrm[..., 2] = 0.0
         pert["normals"] = nrm
         pert["wrench"] = pr["wrench"] * (1 + 0.02 * rng.normal(size=pr["wrench"].shape))
-        feas_p, tot_p = clarabel(pert)[:2]
+        feas_p, tot_p, _ = clarabel(pert)
         for it in sweep_cold if dim == 3 else ():
             res = call(pr, jnp.float32, it, dim == 2)
             for name, v in accuracy(pr, feas, tot, res).items():
@@ -248,48 +257,74 @@ def main(argv: list[str] | None = None) -> int:
                 add("relaxed_warm_perturbed", name, v, dtype="float32", dim=dim, k=3, iters=it)
             print(f"warm {dim}D iters={it}: {acc}", file=sys.stderr)
 
-    # 3. throughput, 3D k = 3 problems repeated to the batch size, vs Clarabel on them
+    # 3. throughput, 3D k = 3 problems repeated to the batch size. Clarabel (the same
+    #    problems, one at a time) is re-timed right before every relaxed measurement, in the
+    #    same process, so each speed-up is a ratio of two timings taken under the same load.
     pr3, _, _ = sets[3, 3]
-    def clar(metric):
-        return next(r["value"] for r in rows if r["metric"] == metric and r.get("k") == 3
-                    and r.get("dim") == 3 and r["solver"] == "clarabel_soc") * 1e-6
+    tile_sweep = (16, 32) if args.quick else TILES
 
-    clar_s, clar_solver_s = clar("us_per_problem"), clar("solver_us_per_problem")
-    for dtn in ("float32", "float64"):
+    def clar_now():
+        return clarabel(pr3, limit=CLAR_N)[2]
+
+    def measure(dtn, warm, B, tile, label):
         dt = jnp.dtype(dtn)
-        for warm in (False, True):
-            for B in batches:
-                if not args.quick and (warm or dtn == "float64") and B not in (
-                    (16384,) if warm else (4096, 16384)
-                ):
-                    continue  # compile budget: the full batch sweep in float32 cold only
-                rep = np.resize(np.arange(len(pr3["mu"])), B)
-                data = {key: v[rep] for key, v in pr3.items() if key != "shape"}
-                its = WARM if warm else COLD
-                init = None
-                if warm:
-                    prev = call(data, dt, COLD, False)
-                    init = (prev.forces, prev.dual)
-                t0 = time.perf_counter()
-                jax.block_until_ready(call(data, dt, its, False, init))
-                compile_s = time.perf_counter() - t0
-                reps = max(3, min(50, int(2e5 // (B * its))))
-                times = []
-                for _ in range(reps):
-                    t0 = time.perf_counter()
-                    jax.block_until_ready(call(data, dt, its, False, init))
-                    times.append(time.perf_counter() - t0)
-                sec = float(np.median(times)) / B
-                name = "relaxed_warm" if warm else "relaxed_cold"
-                kw = dict(dtype=dtn, dim=3, k=3, batch=B, iters=its)
-                add(name, "compile_s", compile_s, **kw)
-                add(name, "us_per_problem", sec * 1e6, **kw)
-                add(name, "problems_per_s", 1.0 / sec, **kw)
-                add(name, "speedup_vs_clarabel", clar_s / sec, **kw)
-                add(name, "speedup_vs_clarabel_solver", clar_solver_s / sec, **kw)
-                print(f"{name} {dtn} B={B} iters={its}: {sec * 1e6:.2f} us/problem "
-                      f"({clar_s / sec:.0f}x solve_exact, {clar_solver_s / sec:.0f}x Clarabel "
-                      f"call), compile {compile_s:.1f}s", file=sys.stderr)
+        rep = np.resize(np.arange(len(pr3["mu"])), B)
+        data = {key: v[rep] for key, v in pr3.items() if key != "shape"}
+        its = WARM if warm else COLD
+        init = None
+        if warm:
+            prev = call(data, dt, COLD, False, tile=tile)
+            init = (prev.forces, prev.dual)
+        t0 = time.perf_counter()
+        jax.block_until_ready(call(data, dt, its, False, init, tile=tile))
+        compile_s = time.perf_counter() - t0
+        reps = max(3, min(30, int(1e5 // (B * its))))
+        cs = clar_now()
+        wall, cpu = [], []
+        for _ in range(reps):
+            t0, c0 = time.perf_counter(), time.process_time()
+            jax.block_until_ready(call(data, dt, its, False, init, tile=tile))
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+        w, c = float(np.median(wall)) / B, float(np.median(cpu)) / B
+        name = "relaxed_warm" if warm else "relaxed_cold"
+        kw = dict(dtype=dtn, dim=3, k=3, batch=B, iters=its, tile=tile, layout=label)
+        add(name, "compile_s", compile_s, **kw)
+        add(name, "us_per_problem_wall", w * 1e6, **kw)
+        add(name, "us_per_problem_cpu", c * 1e6, **kw)
+        add(name, "problems_per_s_wall", 1.0 / w, **kw)
+        for part in ("e2e", "solver"):
+            for clock, mine in (("wall", w), ("cpu", c)):
+                add(name, f"speedup_vs_clarabel_{part}_{clock}", cs[f"{part}_{clock}"] / mine, **kw)
+        add(name, "loadavg1", os.getloadavg()[0], **kw)
+        print(f"{name} {dtn} B={B} tile={tile} iters={its}: {c * 1e6:.2f} us/problem CPU "
+              f"({w * 1e6:.2f} wall); vs solve_exact {cs['e2e_cpu'] / c:.0f}x CPU "
+              f"({cs['e2e_wall'] / w:.0f}x wall), vs Clarabel call {cs['solver_cpu'] / c:.0f}x "
+              f"CPU ({cs['solver_wall'] / w:.0f}x wall); compile {compile_s:.1f}s, "
+              f"load {os.getloadavg()[0]:.1f}", file=sys.stderr)
+        return c
+
+    # 3a. layouts side by side: one wide vectorised batch (tile=0) vs lax.map over tiles
+    best = {}
+    for warm, B in ((False, 1024), (True, 1024)) if args.quick else ((False, 4096), (True, 16384)):
+        cpu = {0: measure("float32", warm, B, 0, "wide")}
+        for t in tile_sweep:
+            cpu[t] = measure("float32", warm, B, t, "tiled")
+        best[warm] = min(cpu, key=cpu.get)
+        add("relaxed_warm" if warm else "relaxed_cold", "best_tile", best[warm], dtype="float32",
+            dim=3, k=3, batch=B, iters=WARM if warm else COLD)
+    # 3b. batch sweep (float32 cold), wide and with the best tile; float64 and warm spot checks
+    tile_c = best[False]
+    for B in batches:
+        if B == 4096 and not args.quick:
+            continue  # measured in 3a
+        measure("float32", False, B, 0, "wide")
+        if tile_c and B > tile_c:
+            measure("float32", False, B, tile_c, "tiled")
+    for warm, B in ((False, 4096), (True, 16384)):
+        for tile in (0, best[warm]) if best[warm] else (0,):
+            if not args.quick:
+                measure("float64", warm, B, tile, "tiled" if tile else "wide")
     add("benchmark", "wall_s", time.perf_counter() - t_start)
     load1 = os.getloadavg()
     add("benchmark", "loadavg1_start", load0[0])
@@ -316,6 +351,28 @@ def _fmt(v) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
+def _throughput_table(rows) -> list[str]:
+    """One line per (solver, dtype, batch, iters, tile) throughput measurement."""
+    keys = []
+    for r in rows:
+        if r["metric"] == "us_per_problem_cpu":
+            keys.append(tuple(r.get(x) for x in ("solver", "dtype", "batch", "iters", "tile")))
+    cols = ["us_per_problem_cpu", "us_per_problem_wall", "speedup_vs_clarabel_e2e_cpu",
+            "speedup_vs_clarabel_e2e_wall", "speedup_vs_clarabel_solver_cpu",
+            "speedup_vs_clarabel_solver_wall", "compile_s", "loadavg1"]
+    out = ["| solver | dtype | batch | iters | tile | us/problem CPU | us/problem wall | "
+           "x solve_exact CPU | x solve_exact wall | x Clarabel call CPU | "
+           "x Clarabel call wall | compile s | load |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for key in keys:
+        val = {r["metric"]: r["value"] for r in rows if r["metric"] in cols and tuple(
+            r.get(x) for x in ("solver", "dtype", "batch", "iters", "tile")) == key}
+        out.append("| " + " | ".join("0 (wide)" if i == 4 and not x else str(x)
+                                     for i, x in enumerate(key)) + " | "
+                   + " | ".join(_fmt(val.get(c, "")) for c in cols) + " |")
+    return out
+
+
 def write_md(path, rows, host, stamp, args, n_study) -> None:
     cmd = "benchmarks/force.py" + (" --quick" if args.quick else "")
     lines = [
@@ -323,16 +380,25 @@ def write_md(path, rows, host, stamp, args, n_study) -> None:
         "",
         f"Machine: {host}; {stamp}; command: `.venv/bin/python {cmd}`.",
         f"Load average (1 min) {_load(rows, 'start')} at the start, {_load(rows, 'end')} at "
-        "the end (other engineers' jobs share the 2 cores: timings above a load of ~2 are "
-        "pessimistic; ratios within one run are comparable).",
+        "the end (other engineers' jobs share the 2 cores: wall times above a load of ~2 are "
+        "pessimistic; CPU times (time.process_time) and the ratios, timed side by side in one "
+        "process, are the robust figures).",
         f"Study: {n_study} problems, 3D and 2D, k in {{2,3,4,6}}, seeds 10k+dim. Feasible =",
         "rel_residual = ||[sum f + w_f, (sum r x f + w_t)/L]|| / scale <= 1e-3 (scale = "
-        "||[w_f, w_t/L]|| + max f_min). Clarabel SOCP timed one at a time: end to end "
-        "(solve_exact: set-up in Python + solver; `speedup_vs_clarabel`) and the Clarabel "
-        "call alone on prepared matrices (`speedup_vs_clarabel_solver`).",
+        "||[w_f, w_t/L]|| + max f_min).",
         f"Default iterations: cold {COLD}, warm {WARM}. Errors are relative "
         "(|total/total_ref - 1|) on problems both call feasible; cone violations relative to "
         "scale.",
+        "",
+        "Throughput: 3D k = 3 problems (the study's set, repeated to the batch), float32 unless "
+        "stated. Layout `tile = 0 (wide)`: the flattened batch as one vectorised problem; "
+        "`tile = T`: solve_relaxed(..., tile=T), tiles of T problems one after another under "
+        "lax.map. Clarabel is re-timed on "
+        f"{CLAR_N} of the same problems, one at a time, right before each row: `solve_exact` = "
+        "jaxdex.force.solve_exact end to end (Python set-up + Clarabel + unpacking); `Clarabel "
+        "call` = DefaultSolver(P, q, A, b, cones) construction + solve() on matrices prepared "
+        "beforehand. Warm rows start from the cold solution of the same problems. Compile time "
+        "is apart (first call).",
         "",
     ]
     sections = [
@@ -345,16 +411,24 @@ def write_md(path, rows, host, stamp, args, n_study) -> None:
         ("Iterations (k = 3, float32)", lambda r: r.get("batch") in (None, "")
          and r.get("dim") in (2, 3) and r["metric"] in (
              "agreement", "total_relerr_median", "total_relerr_p99")),
-        ("Throughput (3D, k = 3)", lambda r: r["metric"] in (
-            "us_per_problem", "problems_per_s", "speedup_vs_clarabel",
-            "speedup_vs_clarabel_solver", "compile_s") and r["solver"] != "clarabel_soc"),
-        ("Clarabel", lambda r: r["solver"] == "clarabel_soc"),
+        ("Throughput (3D, k = 3)", None),
+        ("Clarabel (study sets, one problem at a time)", lambda r: r["solver"] == "clarabel_soc"),
     ]
     for title, pred in sections:
+        lines += [f"## {title}", ""]
+        if pred is None:
+            lines += _throughput_table(rows)
+            for r in rows:
+                if r["metric"] == "best_tile":
+                    lines.append("")
+                    lines.append(f"Best tile by CPU time, {r['solver']} B={r['batch']}: "
+                                 f"{r['value']} (0 = wide).")
+            lines.append("")
+            continue
         head = "| solver | dtype | dim | k | metric | batch | iters | value |"
-        lines += [f"## {title}", "", head, "|---|---|---|---|---|---|---|---|"]
+        lines += [head, "|---|---|---|---|---|---|---|---|"]
         for r in rows:
-            if pred(r) and not (title != "Clarabel" and r["solver"] == "clarabel_soc"):
+            if pred(r) and not (title.startswith("Accuracy") and r["solver"] == "clarabel_soc"):
                 lines.append("| " + " | ".join(_fmt(r.get(key, "")) for key in (
                     "solver", "dtype", "dim", "k", "metric", "batch", "iters", "value")) + " |")
         lines.append("")
