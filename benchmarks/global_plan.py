@@ -1,7 +1,7 @@
 """Global planner: solved / physically valid over seeds, search time and size, ablations.
 
     .venv/bin/python benchmarks/global_plan.py           # gait, wall, table 10 seeds
-    .venv/bin/python benchmarks/global_plan.py --check-seeds relocation_gait=3  # the full run
+    .venv/bin/python benchmarks/global_plan.py --check-seeds relocation_gait=3  # session 3
     .venv/bin/python benchmarks/global_plan.py --quick   # 1 seed of gait and wall, ablations
     .venv/bin/python benchmarks/global_plan.py --seeds 2 --scenes box_3f_rotate,sphere_3f_roll \
         --stem global_plan.annealed   # the scenes that need annealed (rolling) edges
@@ -14,9 +14,10 @@ annealed motion edges when carried ones find no plan, default options, 600 s lim
 "valid" = ``jaxdex.validate`` passes on the plan.json dict; "check" = the physics check
 ``jaxdex check DIR --backend mujoco --randomise 0`` (C MuJoCo, nominal mass and friction,
 default tolerances 5 mm / 3 deg) passes on the run directory that ``jaxdex plan`` would
-write (scene.toml, plan.json, trajectory.csv from ``cmd_plan.timing_step``); "unsupported":
-the check cannot model the object shape (2D rectangles). box_3f_rotate needs annealed
-edges (rolling / sliding); its ablation "carried_only" (anneal_edges = 0) must fail.
+write (scene.toml, plan.json, trajectory.csv from ``cmd_plan.timing_step``; 2D scenes on
+planar joints since session 4); "unsupported": the check cannot model the object shape.
+box_3f_rotate needs annealed edges (rolling / sliding); its ablation "carried_only"
+(anneal_edges = 0) must fail.
 Ablations (one seed each): relocation off on relocation_gait, obstacles ignored as contacts
 on table_pseudo_agent and planar_wall; both must be reported unsolvable. Writes
 benchmarks/results/global_plan.csv (one row per run) and global_plan.md (summary).
@@ -54,7 +55,7 @@ ABLATIONS = [("relocation_gait", "no_relocation", {"relocation": False, "anneal_
                                                   "anneal_edges": 0}),
              ("box_3f_rotate", "carried_only", {"anneal_edges": 0})]
 ANNEALED = ("box_3f_rotate", "sphere_3f_roll")  # need annealed edges: minutes each
-FIELDS = ["scene", "variant", "seed", "solved", "valid", "wall_s", "expansions",
+FIELDS = ["scene", "variant", "seed", "solved", "valid", "wall_s", "cpu_s", "expansions",
           "force_solves", "relocations", "relocations_on_obstacle", "phases",
           "motion_length", "annealed_tried", "annealed_edges", "anneal_s", "check",
           "check_pos_mm", "check_ang_deg", "check_s", "reason"]
@@ -94,16 +95,17 @@ def run_one(scene_name: str, variant: str, seed: int, overrides: dict,
     from jaxdex.validate import validate
 
     scene = load_scene(ROOT / "configs" / "scenes" / f"{scene_name}.toml")
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     gp = G.plan(scene, seed=seed, **overrides)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     d = plan_to_dict(gp)
     valid = bool(validate(d)["pass"]) if gp.feasible else False
     chk, pe, ae, cs = (physics_check(scene_name, d) if check and gp.feasible
                        else ("-", float("nan"), float("nan"), 0.0))
     return {
         "scene": scene_name, "variant": variant, "seed": seed, "solved": bool(gp.feasible),
-        "valid": valid, "wall_s": round(wall, 3), "expansions": gp.stats["expansions"],
+        "valid": valid, "wall_s": round(wall, 3), "cpu_s": round(cpu, 3),
+        "expansions": gp.stats["expansions"],
         "force_solves": gp.stats["force_solves"], "relocations": len(gp.relocations),
         "relocations_on_obstacle": sum(bool(r["supported_by"]) for r in gp.relocations),
         "phases": len(gp.times), "motion_length": round(gp.terms["motion_length"], 5),
@@ -227,12 +229,12 @@ def write(rows: list[dict], args: Any) -> str:
         f"Command: `.venv/bin/python benchmarks/global_plan.py {' '.join(sys.argv[1:])}`"
         ". Solved = a plan reaching the goal; valid = `jaxdex.validate` passes on plan.json; "
         "check = `jaxdex check --backend mujoco --randomise 0` passes (nominal; of the solved "
-        "runs; rectangles are not supported by the check); worst = largest nominal pose "
+        "runs; 2D scenes on planar joints); worst = largest nominal pose "
         "error over the solved runs.",
         "", "| scene | variant | runs | solved | valid | check pass | check worst mm / deg "
-        "| median s | max s | median expansions "
+        "| median wall s | max wall s | median CPU s | median expansions "
         "| median relocations (on obstacle) | median annealed edges (tried) | median anneal s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     keys = sorted({(r["scene"], r["variant"]) for r in rows}, key=lambda k: (k[1] != "full", k))
     for sc, var in keys:
         rr = [r for r in rows if r["scene"] == sc and r["variant"] == var]
@@ -248,7 +250,7 @@ def write(rows: list[dict], args: Any) -> str:
         lines.append(
             f"| {sc} | {var} | {len(rr)} | {sum(r['solved'] for r in rr)} | "
             f"{sum(r['valid'] for r in rr)} | {chk} | {worst} | {np.median(t):.1f} | "
-            f"{t.max():.1f} | "
+            f"{t.max():.1f} | {np.median([r.get('cpu_s', np.nan) for r in rr]):.1f} | "
             f"{np.median([r['expansions'] for r in rr]):.0f} | "
             f"{np.median([r['relocations'] for r in rr]):.0f} "
             f"({np.median([r['relocations_on_obstacle'] for r in rr]):.0f}) | "

@@ -315,3 +315,65 @@ def test_box_3f_rotate_needs_annealed_edges():
     np.testing.assert_allclose(lpb.contact_point, ref.contact_point, atol=1e-6)
     np.testing.assert_allclose(lpb.forces, ref.forces, atol=1e-6)
     np.testing.assert_array_equal(lpb.phase_ok, ref.phase_ok)
+
+
+def test_hold_stiffness_against_the_potential():
+    """Two contacts (corner-like, radius 0): the stiffness equals the second difference of
+    the gravity potential m g z_com over rotations about the line through them (scipy);
+    a pinch above the centre of mass is stable (+m g h), below it is an inverted pendulum."""
+    m, g = 0.1, 9.81
+    F = np.array([0.0, 0.0, -m * g])
+    com = np.array([0.01, -0.005, 0.02])
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        P = com + rng.normal(scale=0.04, size=(2, 3))
+        a = (P[1] - P[0]) / np.linalg.norm(P[1] - P[0])
+        N = np.tile([0.0, 0.0, 1.0], (2, 1))
+        k = G.hold_stiffness(P, N, np.zeros((2, 3)), np.zeros(2), com, F)
+        d = 1e-3
+        U = [m * g * (Rotation.from_rotvec(s * d * a).apply(com - P[0]) + P[0])[2]
+             for s in (-1, 0, 1)]
+        assert math.isclose(k, (U[0] - 2 * U[1] + U[2]) / d ** 2, rel_tol=1e-4, abs_tol=1e-9)
+    for h in (0.02, -0.02):
+        P = np.array([[0.04, 0.0, h], [-0.04, 0.0, h]])
+        k = G.hold_stiffness(P, [[-1, 0, 0], [1, 0, 0]], np.zeros((2, 3)), [0.01] * 2,
+                             np.zeros(3), F)  # force along the axis: tips do not roll
+        assert math.isclose(k, m * g * h, rel_tol=1e-9)
+    # 2D board on a disk of radius rho, centre of mass h above the contact: m g (rho - h)
+    for rho in (0.03, 0.01):
+        k = G.hold_stiffness([[0.0, -0.02, 0.0]], [[0.0, 1.0, 0.0]], [[0.0, m * g, 0.0]],
+                             [rho], np.zeros(3), np.array([0.0, -m * g, 0.0]), planar=True)
+        assert math.isclose(k, m * g * (rho - 0.02), rel_tol=1e-9)
+    tri = 0.03 * np.eye(3)
+    assert G.hold_stiffness(tri, np.eye(3), np.eye(3), [0.01] * 3, np.zeros(3), F) == math.inf
+    assert G.hold_stiffness(np.zeros((0, 3)), [], [], [], np.zeros(3), F) == -math.inf
+
+
+def test_three_fingertip_gait_has_only_unstable_holds():
+    """Session 3's relocation_gait (no "top" fingertip): every relocation was held by the
+    bottom fingertip and one side fingertip, a line below the centre of mass. With stable
+    holds required the planner reports it unsolvable; without (stability < 0) it plans."""
+    import tomllib
+
+    from jaxdex.scene import parse_scene
+
+    data = tomllib.loads((SCENES / "relocation_gait.toml").read_text())
+    data["agents"] = [a for a in data["agents"] if a["name"] != "top"]
+    scene = parse_scene(data, "three")
+    got = G.plan(scene, seed=0, anneal_edges=0)
+    assert not got.feasible and got.stats.get("unstable", 0) > 0
+    old = G.plan(scene, seed=0, anneal_edges=0, stability=-1.0)
+    assert old.feasible and old.relocations
+
+
+@pytest.mark.slow
+def test_relocation_gait_passes_the_physics_check(tmp_path):
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "jaxdex.cli", "plan",
+                        str(SCENES / "relocation_gait.toml"), "--out", str(out), "--no-plots",
+                        "--quiet"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    from jaxdex.mjcheck import check_config, check_run
+
+    v = check_run(out, check_config(backend="mujoco", randomise=0))
+    assert v["pass"], v["worlds"][0]
