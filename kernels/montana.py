@@ -52,7 +52,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jaxdex.kernels.surfaces import TIP_FACE, Surface, chart, geometry, in_chart
+from jaxdex.kernels.surfaces import TIP_FACE, Surface, chart, forms, geometry, in_chart
 
 __all__ = [
     "SYMBOLS",
@@ -296,12 +296,12 @@ def object_rates(obj: Surface, face, uv: jax.Array, twist: jax.Array, kf) -> jax
     uv (2,) [2D: (1,)], twist (4,) -> same shape as uv.
     """
     twist = jnp.asarray(twist, uv.dtype)
-    g = geometry(obj, face, uv)
+    M, K = forms(obj, face, uv)
     if obj.dim == 3:
-        ks = g.K + kf * jnp.eye(2, dtype=uv.dtype)
+        ks = K + kf * jnp.eye(2, dtype=uv.dtype)
         wp = jnp.stack([twist[3], -twist[2]])
-        return _solve2(g.M, _solve2(ks, wp + kf * twist[:2]))
-    return ((twist[2] + kf * twist[0]) / (g.K[0, 0] + kf) / g.M[0, 0]).reshape(1)
+        return _solve2(M, _solve2(ks, wp + kf * twist[:2]))
+    return ((twist[2] + kf * twist[0]) / (K[0, 0] + kf) / M[0, 0]).reshape(1)
 
 
 def _rodrigues(w: jax.Array) -> jax.Array:

@@ -80,6 +80,7 @@ __all__ = [
     "make_surface",
     "chart",
     "geometry",
+    "forms",
     "project",
     "in_chart",
     "num_faces",
@@ -495,6 +496,50 @@ def geometry(surf: Surface, face, uv: jax.Array) -> Geometry:
     K = (F[:, 0] @ dn / speed).reshape(1, 1)
     T = jnp.zeros((1,), dt)
     return Geometry(c(uv), F, M, K, T)
+
+
+def _rounded_rectangle_kappa(params, s):
+    """Curvature of the rounded rectangle's arc-length chart at s (1,): 1/rc on the
+    corner arcs, 0 on the straight sides (segments as :func:`_chart_rounded_rectangle`)."""
+    hx, hy, rc = params[0], params[1], params[2]
+    ex, ey = hx - rc, hy - rc
+    q = 0.5 * jnp.pi * rc
+    t = jnp.mod(s[0], 4.0 * (ex + ey + q))
+    b = jnp.stack([ey, ey + q, ey + q + 2 * ex, ey + 2 * q + 2 * ex, 3 * ey + 2 * q + 2 * ex,
+                   3 * ey + 3 * q + 2 * ex, 3 * ey + 3 * q + 4 * ex, 3 * ey + 4 * q + 4 * ex])
+    seg = jnp.sum(t >= b).astype(jnp.int32)
+    return jnp.where((seg % 2 == 1) & (rc > 0), 1.0 / jnp.where(rc > 0, rc, 1.0), 0.0)
+
+
+_CLOSED_FORMS = frozenset({"sphere", "disk", "rounded_rectangle", "rectangle", "box",
+                           "plane", "line"})
+
+
+def forms(surf: Surface, face, uv: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The metric and curvature forms (M, K) of :func:`geometry` at ``uv``: (2, 2) each in
+    3D, (1, 1) in 2D. Closed forms for the sphere (M = diag(r cos v, r), K = I / r), disk,
+    rounded rectangle and flat kinds (the same values as :func:`geometry` without its
+    nested derivatives: the contact rates need only these); other kinds use geometry."""
+    dt = _dtype_of(surf, uv)
+    params = jnp.asarray(surf.params, dt)
+    uv = jnp.asarray(uv, dt)
+    kind = surf.kind
+    if kind not in _CLOSED_FORMS:
+        g = geometry(surf, face, uv)
+        return g.M, g.K
+    if surf.dim == 3:
+        eye = jnp.eye(2, dtype=dt)
+        if kind == "sphere":
+            r = params[0]
+            M = jnp.stack([jnp.stack([r * jnp.cos(uv[1]), 0.0 * r]), jnp.stack([0.0 * r, r])])
+            return M, eye / r
+        return eye + 0.0 * uv[0], jnp.zeros((2, 2), dt)
+    one = jnp.ones((1, 1), dt)
+    if kind == "disk":
+        return params[0] * one, one / params[0]
+    if kind == "rounded_rectangle":
+        return one, _rounded_rectangle_kappa(params, uv).reshape(1, 1)
+    return one, 0.0 * one
 
 
 def in_chart(surf: Surface, face, uv: jax.Array) -> jax.Array:

@@ -313,3 +313,24 @@ def test_dtype_follows_params_and_errors():
     assert S.make_surface("sphere", radius=1.0).dim == 3
     assert S.make_surface("line").dim == 2
     assert S.num_faces("box") == 6 and S.num_faces("rectangle") == 4
+
+
+@pytest.mark.parametrize("shape,size", [
+    ("sphere", {"radius": 0.035}), ("box", {"half_extents": [0.03, 0.02, 0.01]}),
+    ("plane", {}), ("disk", {"radius": 0.02}), ("line", {}),
+    ("rectangle", {"half_extents": [0.04, 0.025]}),
+    ("rectangle", {"half_extents": [0.04, 0.025], "corner_radius": 0.005}),
+])
+def test_closed_forms_match_the_chart_derivatives(shape, size):
+    """forms() (closed forms, used by the contact rates) equals geometry()'s M and K, which
+    come from jax.jacfwd of the chart, at random chart points of every face."""
+    surf = S.make_surface(shape, **size)
+    d = 2 if S.surface_dim(surf.kind) == 3 else 1
+    for face in range(S.num_faces(surf.kind)):
+        uv = jnp.asarray(RNG.uniform(-1.2, 1.2, size=(64, d)))
+        if surf.kind == "rounded_rectangle":  # straight sides and corner arcs
+            uv = jnp.asarray(np.linspace(-0.05, 0.25, 64)[:, None] + 1e-4)
+        g = _geom_jit(surf, jnp.int32(face), uv)
+        M, K = jax.vmap(S.forms, in_axes=(None, None, 0))(surf, jnp.int32(face), uv)
+        np.testing.assert_allclose(M, g.M, atol=1e-12)
+        np.testing.assert_allclose(K, g.K, rtol=1e-9, atol=1e-9)
