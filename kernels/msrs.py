@@ -57,7 +57,7 @@ from jax import Array
 
 BIG = 1e9
 TINY = 1e-12
-UNROLL = 1  # scan unroll factor (static)
+UNROLL = 8  # scan unroll factor (static)
 
 
 class MSRSParams(NamedTuple):
@@ -316,18 +316,29 @@ class Peaks(NamedTuple):
 
 
 def best_peak(wa: Array, wb: Array, cl: CellLimits, lims: tuple, cjc: Array,
-              bisect: int = 16) -> Peaks:
+              bisect: int = 16, table: tuple | None = None,
+              levels: tuple | None = None) -> Peaks:
     """Spline wa -> peak -> wb over each cell (G,), limits taken at the peak.
 
     The peak lies in [max(wa, wb), Vcap]: the largest peak that fits the length h
     (bisection, ``bisect`` steps; a golden-section search below it gained < 1e-4 on the
-    benchmark paths and was dropped), or the lowest peak when that is faster.
+    benchmark paths and was dropped), or the lowest peak when that is faster. ``table``
+    (grid (K,), Limits (G, K)): take the limits from a speed table (groups of cells)
+    instead of ``speed_limits`` of the bounds. ``levels`` (U (G, K), Limits (G, K)): the
+    speed levels and limits the node passes used; the lowest peak also tries those valid
+    at it (limits at a lower speed need not have a larger jerk bound, so the limits at
+    the peak itself may not fit where the passes' level did).
     """
     lo = jnp.maximum(wa, wb)
     hi = jnp.maximum(cl.V, lo)
 
+    def limits_at(w):
+        if table is None:
+            return speed_limits(cl.B, w, *lims, cjc)
+        return table_lookup(table[1], table[0], w)
+
     def at(w):
-        L = speed_limits(cl.B, w, *lims, cjc)
+        L = limits_at(w)
         D = scurve_dist(wa, w, L.Au, L.Ju) + scurve_dist(wb, w, L.Ad, L.Jd)
         T = scurve_time(w - wa, L.Au, L.Ju) + scurve_time(w - wb, L.Ad, L.Jd) + jnp.where(
             w > 0, jnp.maximum(cl.h - D, 0.0) / jnp.where(w > 0, w, 1.0), BIG)
@@ -342,66 +353,121 @@ def best_peak(wa: Array, wb: Array, cl: CellLimits, lims: tuple, cjc: Array,
     top_ok = at(hi)[1] <= cl.h
     a, _ = jax.lax.fori_loop(0, bisect, bis, (lo, hi))
     wmax = jnp.where(top_ok, hi, a)
+    Lh, Dh, Th = at(wmax)
+    Ll, Dl, Tl = at(lo)
+    if levels is not None:  # the lowest peak also with the limits the passes used
+        U, LK = levels
+        lo_ = lo[:, None]
+        DK = scurve_dist(wa[:, None], lo_, LK.Au, LK.Ju) + scurve_dist(wb[:, None], lo_, LK.Ad,
+                                                                     LK.Jd)
+        TK = scurve_time(lo_ - wa[:, None], LK.Au, LK.Ju) + scurve_time(
+            lo_ - wb[:, None], LK.Ad, LK.Jd) + jnp.where(
+            lo_ > 0, jnp.maximum(cl.h[:, None] - DK, 0.0) / jnp.where(lo_ > 0, lo_, 1.0), BIG)
+        okK = (U >= lo_ * (1 - 1e-12)) & (DK <= cl.h[:, None] * (1 + 1e-9) + 1e-12)
+        kk = jnp.argmin(jnp.where(okK, TK, BIG + TK), axis=1)
+        tk = lambda x: jnp.take_along_axis(x, kk[:, None], 1)[:, 0]  # noqa: E731
+        better = jnp.any(okK, axis=1) & ((Dl > cl.h * (1 + 1e-9) + 1e-12) | (tk(TK) < Tl))
+        Ll = Limits(*(jnp.where(better, tk(x), y) for x, y in zip(LK, Ll, strict=True)))
+        Dl, Tl = jnp.where(better, tk(DK), Dl), jnp.where(better, tk(TK), Tl)
     cand = jnp.stack([wmax, lo])  # (2, G)
-    L, D, T = at(cand)
+    L = Limits(*(jnp.stack([x, y]) for x, y in zip(Lh, Ll, strict=True)))
+    D, T = jnp.stack([Dh, Dl]), jnp.stack([Th, Tl])
     k = jnp.argmin(jnp.where(D <= cl.h * (1 + 1e-9) + 1e-12, T, BIG + T), axis=0)
     pick = lambda x: jnp.take_along_axis(x, k[None], axis=0)[0]  # noqa: E731
-    fits = (at(lo)[1] <= cl.h * (1 + 1e-9) + 1e-12) | (cl.h <= 0)
+    fits = (Dl <= cl.h * (1 + 1e-9) + 1e-12) | (cl.h <= 0)
     return Peaks(pick(cand), Limits(*(pick(x) for x in L)), jnp.where(cl.h > 0, pick(T), 0.0),
                  fits)
+
+
+# ------------------------------------------------------------ speed tables
+
+TABLE = 40  # speed levels of the limit tables of improved MSRS (static)
+RATIO = 0.965  # geometric spacing of the table levels
+
+
+def speed_grid(V: Array) -> Array:
+    """Table speeds (K,): the largest finite cell cap times RATIO^k, k < TABLE."""
+    top = jnp.max(jnp.where(V < BIG, V, 0.0))
+    return jnp.maximum(top, TINY) * RATIO ** jnp.arange(TABLE, dtype=V.dtype)
+
+
+def speed_table(B: Array, grid: Array, lims: tuple, cjc: Array) -> Limits:
+    """Limits (P, K) of every cell at every table speed; B (P, 5, d), grid (K,)."""
+    U = jnp.broadcast_to(grid, (B.shape[0], grid.shape[0]))
+    return speed_limits(B[:, None], U, *lims, cjc)
+
+
+def table_lookup(tab: Limits, grid: Array, w: Array) -> Limits:
+    """Limits (...) valid at speeds <= w (...): the entry of the smallest table speed
+    >= w (the lowest level below the grid; TINY limits above its top). tab (G, K)."""
+    K = grid.shape[0]
+    k = jnp.clip(jnp.sum(grid >= w[..., None], axis=-1) - 1, 0, K - 1)  # (..., G)
+    over = w > grid[0] * (1 + 1e-12)
+    take = lambda x: jnp.where(over, TINY, jnp.take_along_axis(  # noqa: E731
+        jnp.broadcast_to(x, w.shape + (K,)), k[..., None], axis=-1)[..., 0])
+    return Limits(*(take(x) for x in tab))
 
 
 # ------------------------------------------------------------ improved MSRS
 
 
-def _merge_scan(w: Array, cl: CellLimits, t: Array, stops: Array, lims: tuple, cjc: Array):
+def _lmin(a: Limits, b: Limits) -> Limits:
+    return Limits(*(jnp.minimum(x, y) for x, y in zip(a, b, strict=True)))
+
+
+def _merge_scan(w: Array, cl: CellLimits, tab: Limits, grid: Array, t: Array, stops: Array):
     """Greedy merging of monotone splines (trial and error).
 
     A trial merges the next spline into the current group: one spline from the group
     start speed to the next node speed, accelerating (or decelerating) at once and
-    cruising at the top speed, with the limits of all merged cells at that top speed.
-    Accepted when it fits, stays monotone and is faster, else the next spline starts a
-    new group. Returns the new-group flags (P,) bool.
+    cruising at the top speed, so the path acceleration no longer returns to zero at the
+    nodes inside the group. Its limits are the smallest *per-cell* limits of the merged
+    cells at the top speed (from the speed tables tab (P, K); every cell of the group
+    sees speeds <= top). Accepted when it fits, stays monotone and is faster, else the
+    next spline starts a new group. Returns the new-group flags (P,) bool.
     """
     eps = 1e-12
     dirs = jnp.sign(w[1:] - w[:-1])
 
     def body(carry, xs):
-        gB, gd, gt, gws, gdir = carry
-        B, h, ti, wa, wb, di, stop = xs
-        nB, md = jnp.maximum(gB, B), gd + h
+        gL, gV, gd, gt, gws, gdir = carry
+        Li, Vi, h, ti, wa, wb, di, stop = xs
+        nL, nV, md = _lmin(gL, Li), jnp.minimum(gV, Vi), gd + h
         top = jnp.maximum(gws, wb)
-        L = speed_limits(nB, top, *lims, cjc)
+        L = table_lookup(nL, grid, top)
         up = wb >= gws
         mA, mJ = jnp.where(up, L.Au, L.Ad), jnp.where(up, L.Ju, L.Jd)
-        mV = speed_cap(nB, *lims)
         dist = scurve_dist(gws, wb, mA, mJ)
         tm = scurve_time(jnp.abs(wb - gws), mA, mJ) + jnp.where(
             top > 0, (md - dist) / jnp.where(top > 0, top, 1.0), 0.0)
         mono = (di == 0) | (gdir == 0) | (di == gdir)
-        ok = (~stop) & mono & (dist <= md) & (top <= mV) & (tm < (gt + ti) * (1 - eps))
-        sel = lambda a, b: jnp.where(ok, a, b)  # noqa: E731
-        new = (sel(nB, B), sel(md, h), sel(tm, ti), sel(gws, wa),
+        ok = (~stop) & mono & (dist <= md) & (top <= nV) & (tm < (gt + ti) * (1 - eps))
+        sel = lambda a, b: jax.tree.map(lambda x, y: jnp.where(ok, x, y), a, b)  # noqa: E731
+        new = (sel(nL, Li), sel(nV, Vi), sel(md, h), sel(tm, ti), sel(gws, wa),
                sel(jnp.where(gdir == 0, di, gdir), di))
         return new, ~ok
 
-    first = (cl.B[0], cl.h[0], t[0], w[0], dirs[0])
-    xs = (cl.B[1:], cl.h[1:], t[1:], w[1:-1], w[2:], dirs[1:], stops[1:-1])
+    row = lambda i: jax.tree.map(lambda x: x[i], tab)  # noqa: E731
+    first = (row(0), cl.V[0], cl.h[0], t[0], w[0], dirs[0])
+    xs = (jax.tree.map(lambda x: x[1:], tab), cl.V[1:], cl.h[1:], t[1:], w[1:-1], w[2:],
+          dirs[1:], stops[1:-1])
     _, flags = jax.lax.scan(body, first, xs, unroll=UNROLL)
     return jnp.concatenate([jnp.ones((1,), bool), flags])
 
 
-def _group(flags: Array, w: Array, cl: CellLimits, lam: Array, ncap: Array, stops: Array,
-           lims: tuple):
-    """Reduce cells into group slots (G,) given new-group flags."""
+def _group(flags: Array, w: Array, cl: CellLimits, tab: Limits, lam: Array, ncap: Array,
+           stops: Array):
+    """Reduce cells into group slots (G,) given new-group flags: group length, cap and
+    speed table (the minimum over its cells), start speeds, lambdas, node caps, stops."""
     G = flags.shape[0]
     gid = jnp.cumsum(flags) - 1
     ng = gid[-1] + 1
     slot = jnp.arange(G)
     valid = slot < ng
     h = jnp.where(valid, jax.ops.segment_sum(cl.h, gid, num_segments=G), 0.0)
-    B = jnp.where(valid[:, None, None], jax.ops.segment_max(cl.B, gid, num_segments=G), 0.0)
-    V = jnp.where(valid, speed_cap(B, *lims), BIG)
+    V = jnp.where(valid, jax.ops.segment_min(cl.V, gid, num_segments=G), BIG)
+    gtab = Limits(*(jnp.where(valid[:, None], jax.ops.segment_min(x, gid, num_segments=G), 1.0)
+                    for x in tab))
     first = jnp.where(valid, jax.ops.segment_min(slot, gid, num_segments=G), G)
     idx = jnp.minimum(first, G)
     ext = lambda a, fill: jnp.concatenate([a, jnp.full((1,), fill, a.dtype)])  # noqa: E731
@@ -411,7 +477,130 @@ def _group(flags: Array, w: Array, cl: CellLimits, lam: Array, ncap: Array, stop
     gstop = jnp.concatenate([ext(stops[:-1], True)[idx], jnp.ones((1,), bool)])
     inner = jnp.minimum(ext(V, BIG), jnp.concatenate([jnp.full((1,), BIG, w.dtype), V]))
     gcap = jnp.concatenate([gcap[:1], jnp.minimum(gcap[1:], inner[1:])])
-    return gw, CellLimits(V, h, B), glam, gcap, gstop
+    return gw, CellLimits(V, h, cl.B), gtab, glam, gcap, gstop
+
+
+def scurve_pos(v0: Array, v1: Array, A: Array, J: Array, U: Array) -> Array:
+    """Distance after which the zero-to-zero S-curve from v0 up to v1 (A, J) first reaches
+    speed U (v0 <= U <= v1; closed form on its three phases)."""
+    dv = jnp.maximum(v1 - v0, 0.0)
+    ap = jnp.minimum(A, jnp.sqrt(dv * J))
+    t1 = ap / J
+    dva = 0.5 * ap * t1
+    tA = jnp.maximum(dv - 2.0 * dva, 0.0) / jnp.maximum(ap, TINY)
+    u = jnp.clip(U - v0, 0.0, dv)
+    x1 = v0 * t1 + J * t1**3 / 6.0
+    va = v0 + dva
+    x2 = x1 + va * tA + 0.5 * ap * tA**2
+    t = jnp.sqrt(2.0 * jnp.minimum(u, dva) / J)
+    p1 = v0 * t + J * t**3 / 6.0
+    tau = jnp.clip(u - dva, 0.0, jnp.maximum(dv - 2.0 * dva, 0.0)) / jnp.maximum(ap, TINY)
+    p2 = x1 + va * tau + 0.5 * ap * tau**2
+    t3 = t1 - jnp.sqrt(2.0 * jnp.clip(dv - u, 0.0, dva) / J)
+    vb = va + ap * tA
+    p3 = x2 + vb * t3 + 0.5 * ap * t3**2 - J * t3**3 / 6.0
+    return jnp.where(u <= dva, p1, jnp.where(u <= dv - dva, p2, p3))
+
+
+MERGE = 4  # improved MSRS: most cells merged into one spline (static)
+TRIALS = (0, 3, 7, 12)  # trial limit levels below a chunk's top level (static)
+
+
+def _chunk_merge(orig: _Plan, cl: CellLimits, tab: Limits, grid: Array, stops: Array,
+                 M: int = MERGE):
+    """Improved MSRS: merge chunks of consecutive monotone splines of the original plan.
+
+    A chunk (cells f..i, 2 <= size <= M, node speeds rising, or falling, throughout) gets
+    one spline from w_f to w_{i+1}, accelerating (decelerating) at once and cruising at
+    its top speed, so the path acceleration no longer returns to zero at the nodes inside
+    it. Trial limits (A, J): for each table level k the smallest limits of the chunk's
+    cells at k. A trial is valid when every cell keeps its *own* limits at the speeds it
+    sees: the highest table speed at which the cell admits (A, J) must not be passed
+    before the cell ends (closed form ``scurve_pos``; decelerating chunks are checked
+    time-reversed). A dynamic programme (lax.scan) then splits the path into single
+    cells (original splines) and valid chunks with the least total time, so the result
+    is never slower than the original. Returns new-group flags (P,) and per group slot:
+    peak, limits, time, merged (bool).
+    """
+    P, K = cl.h.shape[0], grid.shape[0]
+    w, lam = orig.w, orig.lam
+    dw = w[1:] - w[:-1]
+    dirs = jnp.where(jnp.abs(dw) > 1e-9 * jnp.maximum(w[1:], w[:-1]), jnp.sign(dw), 0.0)
+    cont = (dirs[1:] == dirs[:-1]) & (dirs[1:] != 0) & ~stops[1:-1] & (cl.h[1:] > 0)
+    rid = jnp.cumsum(jnp.concatenate([jnp.ones((1,), bool), ~cont]))  # run of each cell
+    upc = dirs > 0
+    tA = jnp.where(upc[:, None], tab.Au, tab.Ad)  # (P, K) cell tables, run direction
+    tJ = jnp.where(upc[:, None], tab.Ju, tab.Jd)
+    ar = jnp.arange(P)
+    BIGT = jnp.asarray(BIG, cl.h.dtype)
+    Tm, topm, Am, Jm = [jnp.full((P,), BIGT)], [orig.pk.peak], [orig.pk.lim.Au], [
+        orig.pk.lim.Ju]
+    cA, cJ = tA, tJ
+    offs = jnp.asarray(TRIALS)  # (T,) trial levels below the chunk's top level
+    win = jnp.arange(max(TRIALS) + 1)  # (W,) table levels checked above a trial
+    for m in range(2, M + 1):
+        f = ar - (m - 1)
+        fc = jnp.maximum(f, 0)
+        ok_chunk = (f >= 0) & (rid[fc] == rid) & (dirs != 0)
+        cA, cJ = jnp.minimum(cA, tA[fc]), jnp.minimum(cJ, tJ[fc])  # (P, K)
+        ws, we = w[fc], w[ar + 1]
+        up = we >= ws
+        lo, top = jnp.minimum(ws, we), jnp.maximum(ws, we)
+        L0, L1 = lam[fc], lam[ar + 1]
+        md = L1 - L0
+        kt = jnp.clip(jnp.sum(grid[None, :] >= top[:, None], axis=1) - 1, 0, K - 1)  # (P,)
+        kk = jnp.minimum(kt[:, None] + offs, K - 1)  # (P, T) trial levels
+        tA_, tJ_ = jnp.take_along_axis(cA, kk, 1), jnp.take_along_axis(cJ, kk, 1)
+        ll = jnp.minimum(kt[:, None] + win, K - 1)  # (P, W) levels from the top level down
+        ok = jnp.broadcast_to(ok_chunk[:, None], kk.shape)
+        for j in range(m):
+            c = jnp.maximum(ar - j, 0)
+            cAl = jnp.take_along_axis(tA[c], ll, 1)[:, None, :]  # (P, 1, W)
+            cJl = jnp.take_along_axis(tJ[c], ll, 1)[:, None, :]
+            adm = (cAl >= tA_[:, :, None]) & (cJl >= tJ_[:, :, None]) & (
+                ll[:, None, :] <= kk[:, :, None])
+            umax = jnp.max(jnp.where(adm, grid[ll][:, None, :], 0.0), axis=-1)  # (P, T)
+            umax = jnp.minimum(umax, cl.V[c][:, None])
+            x = jnp.where(up, lam[c + 1] - L0, L1 - lam[c])[:, None]
+            pos = scurve_pos(lo[:, None], top[:, None], tA_, tJ_,
+                             jnp.minimum(umax, top[:, None]))
+            ok = ok & ((umax >= top[:, None]) | (pos >= x * (1 + 1e-12)))
+        dist = scurve_dist(lo[:, None], top[:, None], tA_, tJ_)
+        T = scurve_time((top - lo)[:, None], tA_, tJ_) + jnp.where(
+            top[:, None] > 0, (md[:, None] - dist) / jnp.where(top > 0, top, 1.0)[:, None],
+            BIG)
+        T = jnp.where(ok & (dist <= md[:, None]), T, BIG)
+        k = jnp.argmin(T, axis=1)[:, None]
+        Tm.append(jnp.take_along_axis(T, k, 1)[:, 0])
+        topm.append(top)
+        Am.append(jnp.take_along_axis(tA_, k, 1)[:, 0])
+        Jm.append(jnp.take_along_axis(tJ_, k, 1)[:, 0])
+    Tm = jnp.stack(Tm, axis=1).at[:, 0].set(orig.pk.time)  # (P, M): chunk of size m+1 ends at i
+    topm, Am, Jm = (jnp.stack(x, axis=1) for x in (topm, Am, Jm))
+
+    def dp(hist, Ti):  # hist[m] = best time up to the start of a chunk of size m+1
+        tot = hist + Ti
+        mi = jnp.argmin(tot)
+        return jnp.concatenate([tot[mi][None], hist[:-1]]), mi
+
+    h0 = jnp.full((M,), BIGT).at[0].set(0.0)
+    _, choice = jax.lax.scan(dp, h0, Tm, unroll=UNROLL)  # (P,) chunk size - 1 ending at i
+
+    def back(carry, i):
+        s = carry  # first cell of the chunk being traced
+        is_start = i == s
+        s_new = jnp.where(is_start, (i - 1) - choice[jnp.maximum(i - 1, 0)], s)
+        return s_new, is_start
+
+    _, start = jax.lax.scan(back, (P - 1) - choice[P - 1], ar, reverse=True, unroll=UNROLL)
+    # per group slot: the chunk that starts there ends at the next start - 1
+    gid = jnp.cumsum(start) - 1
+    last = jax.ops.segment_max(ar, gid, num_segments=P)
+    valid = ar <= gid[-1]
+    last = jnp.where(valid, last, 0)
+    mi = choice[last]
+    pick = lambda x: jnp.take_along_axis(x[last], mi[:, None], 1)[:, 0]  # noqa: E731
+    return start, pick(topm), pick(Am), pick(Jm), pick(Tm), (mi > 0) & valid
 
 
 # ------------------------------------------------------------ assembling
@@ -424,21 +613,24 @@ class _Plan(NamedTuple):
     pk: Peaks  # (G,)
     time: Array  # ()
     fits: Array  # () bool
+    tab: Limits  # (G, K) speed tables (improved only; the cell tables for original)
 
 
 def _select(c: Array, a, b):
     return jax.tree.map(lambda x, y: jnp.where(c, x, y), a, b)
 
 
-def _passes(cl: CellLimits, ncap: Array, w0: Array, lims: tuple, cjc: Array) -> Array:
+def _passes(cl: CellLimits, ncap: Array, w0: Array, lims: tuple, cjc: Array):
+    """Node speeds (P+1,) and the levels used: U (P, K), Limits (P, K)."""
     U = jnp.maximum(ncap[:-1], ncap[1:])[:, None] * jnp.asarray(LEVELS, cl.h.dtype)
     L = speed_limits(cl.B[:, None], U, *lims, cjc)  # (P, K)
-    return node_speeds(cl.h, L, U, ncap, w0)
+    return node_speeds(cl.h, L, U, ncap, w0), (U, L)
 
 
-def _plan_of(w: Array, cl: CellLimits, lam: Array, lims: tuple, cjc: Array) -> _Plan:
-    pk = best_peak(w[:-1], w[1:], cl, lims, cjc)
-    return _Plan(w, cl, lam, pk, jnp.sum(pk.time), jnp.all(pk.fits))
+def _plan_of(w: Array, cl: CellLimits, lam: Array, lims: tuple, cjc: Array,
+             tab: Limits, table: tuple | None = None, levels: tuple | None = None) -> _Plan:
+    pk = best_peak(w[:-1], w[1:], cl, lims, cjc, table=table, levels=levels)
+    return _Plan(w, cl, lam, pk, jnp.sum(pk.time), jnp.all(pk.fits), tab)
 
 
 def _plans(breaks, cl: CellLimits, stops, w0, mode: str, rounds: int, lims: tuple,
@@ -447,26 +639,55 @@ def _plans(breaks, cl: CellLimits, stops, w0, mode: str, rounds: int, lims: tupl
     ncap = params.node * jnp.minimum(jnp.concatenate([V[:1], V]), jnp.concatenate([V, V[-1:]]))
     ncap = jnp.where(stops, 0.0, ncap)
     ncap = ncap.at[0].set(jnp.where(w0 > 0, w0, 0.0))
-    w = _passes(cl, ncap, w0, lims, params.cjc)
-    orig = _plan_of(w, cl, breaks, lims, params.cjc)
-    if mode != "improved" or rounds == 0:
+    w, lev = _passes(cl, ncap, w0, lims, params.cjc)
+    if mode != "improved":
+        orig = _plan_of(w, cl, breaks, lims, params.cjc, Limits(*([jnp.zeros((0,))] * 4)),
+                        levels=lev)
         return orig, orig
+    grid = speed_grid(V)
+    tab = speed_table(cl.B, grid, lims, params.cjc)  # (P, K)
+    orig = _plan_of(w, cl, breaks, lims, params.cjc, tab, levels=lev)
+    G = cl.h.shape[0]
+    gridG = jnp.broadcast_to(grid, (G, grid.shape[0]))
 
-    def one_round(_, state):
+    def one_round(state):
         cur, ccap, cstop, best = state
-        flags = _merge_scan(cur.w, cur.cl, cur.pk.time, cstop, lims, params.cjc)
-        gw, gcl, glam, gcap, gstop = _group(flags, cur.w, cur.cl, cur.lam, ccap, cstop, lims)
-        keep = _plan_of(gw, gcl, glam, lims, params.cjc)
-        rep = _plan_of(_passes(gcl, gcap, w0, lims, params.cjc), gcl, glam, lims, params.cjc)
+        flags = _merge_scan(cur.w, cur.cl, cur.tab, grid, cur.pk.time, cstop)
+        gw, gcl, gtab, glam, gcap, gstop = _group(flags, cur.w, cur.cl, cur.tab, cur.lam,
+                                                  ccap, cstop)
+        keep = _plan_of(gw, gcl, glam, lims, params.cjc, gtab, (grid, gtab),
+                        (gridG, gtab))
+        w_rep = node_speeds(gcl.h, gtab, gridG, gcap, w0)
+        rep = _plan_of(w_rep, gcl, glam, lims, params.cjc, gtab, (grid, gtab),
+                       (gridG, gtab))
         use_rep = rep.fits & (rep.time < keep.time)
         new = _select(use_rep, rep, keep)
         best = _select(new.fits & (new.time < best.time), new, best)
         return new, gcap, gstop, best
 
-    state = (orig, ncap, stops, orig)
-    for r in range(rounds):  # unrolled: rounds is small and static
-        state = one_round(r, state)
+    run, _, _ = _run_plan(orig, cl, tab, grid, breaks, ncap, stops)
+    state = (orig, ncap, stops, _select(run.fits & (run.time < orig.time), run, orig))
+    for _ in range(rounds):  # unrolled: rounds is small and static
+        state = one_round(state)
     return orig, state[-1]
+
+
+def _run_plan(orig: _Plan, cl: CellLimits, tab: Limits, grid: Array, breaks: Array,
+              ncap: Array, stops: Array):
+    """The original plan with the chunks of ``_chunk_merge`` merged into single splines."""
+    flags, gtop, gA, gJ, gT, merged = _chunk_merge(orig, cl, tab, grid, stops)
+    gw, gcl, gtab, glam, gcap, gstop = _group(flags, orig.w, cl, tab, breaks, ncap, stops)
+    G = flags.shape[0]
+    fid = jnp.cumsum(flags) - 1
+    valid = jnp.arange(G) <= fid[-1]
+    fc = jnp.where(valid, jax.ops.segment_min(jnp.arange(G), fid, num_segments=G), 0)
+    sel = lambda x, y: jnp.where(merged, x, y[fc])  # noqa: E731
+    o = orig.pk.lim
+    pk = Peaks(sel(gtop, orig.pk.peak),
+               Limits(sel(gA, o.Au), sel(gJ, o.Ju), sel(gA, o.Ad), sel(gJ, o.Jd)),
+               jnp.where(valid, sel(gT, orig.pk.time), 0.0),
+               jnp.where(merged, True, orig.pk.fits[fc]) | ~valid)
+    return _Plan(gw, gcl, glam, pk, jnp.sum(pk.time), jnp.all(pk.fits), gtab), gcap, gstop
 
 
 def _law(plan: _Plan) -> TimeLaw:
