@@ -855,9 +855,13 @@ def _newton(pre, y0, bars, cpl, rho, eps2, reg, correct=True, adapt=False, tol=N
         # W rows: Lc^-1 D G^T (one list of nv (k,B) arrays per wrench row); h = Lc^-1 D g
         W = _fwd_sub(Lc, ic, [D[v] * G[v] for v in range(nv)])  # nv x (m,k,B)
         hv = _fwd_sub(Lc, ic, [D[v] * g[v] for v in range(nv)])
-        Sa = _ksum(sum(W[v][:, None] * W[v][None] for v in range(nv)))  # (m,m,B)
+        # Schur complement, lower triangle entry by entry (no (m,m,k,B) intermediate)
+        Sm = [[None] * m for _ in range(m)]
+        for i in range(m):
+            for j in range(i + 1):
+                sij = _ksum(sum(W[v][i] * W[v][j] for v in range(nv)))
+                Sm[i][j] = Sm[j][i] = sij + ridge if i == j else sij
         e = r - _ksum(sum(W[v] * hv[v] for v in range(nv)))
-        Sm = [[Sa[i, j] + (ridge if i == j else 0.0) for j in range(m)] for i in range(m)]
         Ls, il = _chol_l(Sm, [10.0 * eps * Sm[i][i] + tiny for i in range(m)])
         nu = jnp.stack(_bwd_sub(Ls, il, _fwd_sub(Ls, il, list(e))))
         z = [hv[v] + _msum(W[v] * nu[:, None]) for v in range(nv)]
