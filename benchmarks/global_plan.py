@@ -117,56 +117,73 @@ def run_one(scene_name: str, variant: str, seed: int, overrides: dict,
     }
 
 
-def anneal_batch(B: int) -> int:
-    """Batched vs one-at-a-time annealed edges (see the module docstring)."""
+BATCH_MODES = ("one_at_a_time", "batched", "batched_per_edge_keys")
+
+
+def anneal_batch(B: int, chains: int = 128, steps: int = 300,
+                 modes: tuple = BATCH_MODES) -> int:
+    """Batched vs one-at-a-time annealed edges (see the module docstring); every mode
+    runs twice in the same process: the first call compiles, the second is steady state
+    (compile cache warm), timed in CPU and wall time."""
     from jaxdex import global_plan as G
-    from jaxdex.jaxsetup import enable_compilation_cache
     from jaxdex.scene import load_scene
 
-    enable_compilation_cache()
     scene = load_scene(ROOT / "configs" / "scenes" / "box_3f_rotate.toml")
     rows = []
-    for mode in ("batched", "one_at_a_time"):
-        gp = G.GlobalPlanner(scene, G.GlobalOptions())
-        bs = [gp._move(gp.start, ("rot", 1 if e % 2 == 0 else -1)) for e in range(B)]
-        t0 = time.perf_counter()
-        res = (gp.annealed_edges(gp.start, bs, (0, 1, 2)) if mode == "batched"
-               else [gp.annealed_edge(gp.start, b, (0, 1, 2)) for b in bs])
-        wall = time.perf_counter() - t0
-        st = gp.stats
-        rows.append({"mode": mode, "edges": B, "chains": gp.opt.anneal_chains,
-                     "steps": gp.opt.anneal_steps, "phases": gp.opt.anneal_phases,
-                     "wall_s": round(wall, 2),
-                     "compile_s": round(st.get("anneal_compile_s", 0.0), 2),
-                     "anneal_run_s": round(st.get("anneal_run_s", 0.0), 2),
-                     "calls": st.get("anneal_batches", 0),
-                     "feasible": sum(r is not None for r in res)})
-        print(rows[-1], flush=True)
     stem = "global_plan.anneal_batch"
+    for mode in modes:
+        opt = G.GlobalOptions(anneal_chains=chains, anneal_steps=steps,
+                              anneal_shared_key=mode != "batched_per_edge_keys")
+        for rep in ("first (compiles)", "second (steady)"):
+            gp = G.GlobalPlanner(scene, opt)
+            bs = [gp._move(gp.start, ("rot", 1 if e % 2 == 0 else -1)) for e in range(B)]
+            t0, c0 = time.perf_counter(), time.process_time()
+            res = (gp.annealed_edges(gp.start, bs, (0, 1, 2)) if mode != "one_at_a_time"
+                   else [gp.annealed_edge(gp.start, b, (0, 1, 2)) for b in bs])
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            st = gp.stats
+            rows.append({"mode": mode, "call": rep, "edges": B, "chains": chains,
+                         "steps": steps, "phases": gp.opt.anneal_phases,
+                         "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
+                         "compile_s": round(st.get("anneal_compile_s", 0.0), 2),
+                         "anneal_run_s": round(st.get("anneal_run_s", 0.0), 2),
+                         "calls": st.get("anneal_batches", 0),
+                         "feasible": sum(r is not None for r in res)})
+            print(rows[-1], flush=True)
+            _write_batch(rows, B, stem)
+    return 0
+
+
+def _write_batch(rows: list[dict], B: int, stem: str) -> None:
     with open(RESULTS / f"{stem}.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    b, s = rows
     load = os.getloadavg()[0]
     lines = ["# Annealed edges: one batched call vs one call per edge", "",
              f"Date {datetime.now(UTC):%Y-%m-%d %H:%M} UTC; {os.cpu_count()} cores, load average "
              f"{load:.1f} at the end (SHARED machine). Command: `.venv/bin/python "
-             f"benchmarks/global_plan.py --anneal-batch {B}`. box_3f_rotate, {B} edges from the "
-             "start; anneal_run_s = annealing chunks only (steady state, compile excluded).", "",
-             "| mode | edges | chains x steps | calls | compile s | anneal run s | wall s | "
-             "feasible |", "|---|---|---|---|---|---|---|---|"]
+             f"benchmarks/global_plan.py {' '.join(sys.argv[1:])}`. box_3f_rotate, {B} edges "
+             "from the start; each mode called twice in one process (first call compiles, "
+             "second is steady state); anneal run s = the annealing chunks only (compile and "
+             "exact re-checks excluded). batched: one vmapped call, one run key shared by "
+             "the edges (session 4); batched_per_edge_keys: one key per edge (session 3).",
+             "", "| mode | call | edges | chains x steps | calls | compile s | anneal run s | "
+             "wall s | CPU s | feasible |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['mode']} | {r['edges']} | {r['chains']} x {r['steps']} | "
-                     f"{r['calls']} | {r['compile_s']} | {r['anneal_run_s']} | {r['wall_s']} | "
-                     f"{r['feasible']} |")
-    sp = s["anneal_run_s"] / max(b["anneal_run_s"], 1e-9)
-    lines += ["", f"Steady-state speed-up of the batched call: {sp:.2f}x (anneal run s, one at "
-              f"a time / batched); wall incl. compile and exact checks: "
-              f"{s['wall_s'] / max(b['wall_s'], 1e-9):.2f}x.", ""]
+        lines.append(f"| {r['mode']} | {r['call']} | {r['edges']} | {r['chains']} x "
+                     f"{r['steps']} | {r['calls']} | {r['compile_s']} | {r['anneal_run_s']} | "
+                     f"{r['wall_s']} | {r['cpu_s']} | {r['feasible']} |")
+    steady = {r["mode"]: r for r in rows if r["call"].startswith("second")}
+    one = steady.get("one_at_a_time")
+    for m in ("batched", "batched_per_edge_keys"):
+        if one and m in steady:
+            b = steady[m]
+            lines.append(f"\nSteady state, one at a time / {m}: anneal run "
+                         f"{one['anneal_run_s'] / max(b['anneal_run_s'], 1e-9):.2f}x, wall "
+                         f"{one['wall_s'] / max(b['wall_s'], 1e-9):.2f}x, CPU "
+                         f"{one['cpu_s'] / max(b['cpu_s'], 1e-9):.2f}x (> 1: batched faster).")
     (RESULTS / f"{stem}.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    return 0
 
 
 def main() -> int:
@@ -181,10 +198,15 @@ def main() -> int:
                     help="physics check only the first N seeds of these scenes (default all)")
     ap.add_argument("--anneal-batch", type=int, default=None, metavar="B",
                     help="only the batched-vs-sequential annealed edge timing with B edges")
+    ap.add_argument("--anneal-size", default="128x300", metavar="CHAINSxSTEPS",
+                    help="chains x steps of --anneal-batch (default 128x300)")
+    ap.add_argument("--anneal-modes", default=",".join(BATCH_MODES),
+                    help="comma list of --anneal-batch modes")
     args = ap.parse_args()
     if args.anneal_batch:
         RESULTS.mkdir(parents=True, exist_ok=True)
-        return anneal_batch(args.anneal_batch)
+        ch, stp = (int(x) for x in args.anneal_size.split("x"))
+        return anneal_batch(args.anneal_batch, ch, stp, tuple(args.anneal_modes.split(",")))
     seeds = dict(FULL_SEEDS)
     if args.quick:
         seeds = {"relocation_gait": 1, "planar_wall": 1, "table_pseudo_agent": 0,

@@ -228,6 +228,7 @@ class GlobalOptions:
     mu_margin: float = MU_MARGIN
     load_transfer: bool = True
     anneal_batch: bool = False
+    anneal_shared_key: bool = True
     stability: float = 0.05
 
 
@@ -905,8 +906,10 @@ class GlobalPlanner:
         batched annealing call (vmap over the edges' stacked problem arrays, B edges x
         ``anneal_chains`` chains), then the exact Clarabel re-check of each edge's best
         distinct V (as ``local_plan.plan``). Edge e uses the seed of the e-th annealed
-        edge of the search (``seed * 1000 + count``), so edge e equals
-        ``local_plan.plan(scene, chains, steps, seed, problem)`` of that edge. Returns one
+        edge of the search (``seed * 1000 + count``) for its initial state; with
+        ``anneal_shared_key`` (default) all edges follow edge 0's proposal stream (see
+        :func:`_batched_anneal`), so edge 0 equals ``local_plan.plan(scene, chains, steps,
+        seed, problem)``; without it every edge e does. Returns one
         plan per edge with the ``local_plan.Plan`` fields feasible, modes, object_position,
         object_quaternion, contact_point, normal, tip_center, forces, phase_ok."""
         import jax
@@ -926,10 +929,13 @@ class GlobalPlanner:
         keys = jax.numpy.stack([jax.random.PRNGKey(s) for s in seeds + seeds[-1:] * (Bp - B)])
         steps, chains = int(self.opt.anneal_steps), int(self.opt.anneal_chains)
         chunk = min(100, steps)
-        init, run, compile_s = _batched_anneal(st, chains, steps, chunk, keys, arrs)
+        shared = bool(self.opt.anneal_shared_key)
+        init, run, compile_s = _batched_anneal(st, chains, steps, chunk, keys, arrs, shared)
         self.stats["anneal_compile_s"] = self.stats.get("anneal_compile_s", 0.0) + compile_s
         t1 = time.perf_counter()
         k_run, state = init(keys, arrs)
+        if shared:
+            k_run = k_run[0]
         for _ in range(-(-steps // chunk)):
             state = run(k_run, state, arrs)
         jax.block_until_ready(state.best_energy)
@@ -1233,20 +1239,28 @@ _BATCHED: dict = {}
 
 
 def _batched_anneal(static: Any, chains: int, steps: int, chunk: int, keys: Any,
-                    arrs: Any) -> tuple:
+                    arrs: Any, shared_key: bool = True) -> tuple:
     """Compiled (init, run, compile_s) of ``chains`` annealing chains per edge, vmapped
     over the B edges of ``keys`` (B, 2) and ``arrs`` (ProblemArrays stacked, leading B).
 
     init(keys, arrs) -> (k_run (B, 2), ChainState with leading (B, chains)); run(k_run,
-    state, arrs) -> state after ``chunk`` more steps. The keys follow
+    state, arrs) -> state after ``chunk`` more steps; with ``shared_key`` run takes ONE
+    run key (2,) for all edges (edge 0's): the proposals (phase row j, agent, symbol) are
+    then the same for every edge, so the window of the incremental force solve (a
+    ``fori_loop`` whose trip count follows j) stays a loop of one trip count under vmap;
+    with a key per edge, vmap makes it a while loop that runs the largest window of the
+    batch for every edge. The keys follow
     ``kernels.anneal.run`` (split into init and run keys; step t uses ``fold_in(k_run,
     t)``) and the schedule is ``local_plan.default_schedule(steps)``, so edge e equals
-    ``local_plan.plan(..., seed=s_e, steps=steps, chains=chains)``. Compiled once per
-    (static, chains, steps, chunk, B); compile_s is 0 when cached.
+    ``local_plan.plan(..., seed=s_e, steps=steps, chains=chains)`` (with ``shared_key``:
+    edge 0 does; edge e > 0 starts from its own initial state and follows edge 0's
+    proposal stream). Compiled once per (static, chains, steps, chunk, B, shared_key);
+    compile_s is 0 when cached.
     """
     import jax
 
-    key = (static, chains, steps, chunk, int(keys.shape[0]), str(jax.typeof(keys)))
+    key = (static, chains, steps, chunk, int(keys.shape[0]), str(jax.typeof(keys)),
+           bool(shared_key))
     if key in _BATCHED:
         return (*_BATCHED[key], 0.0)
     from jax.tree_util import Partial
@@ -1271,7 +1285,10 @@ def _batched_anneal(static: Any, chains: int, steps: int, chunk: int, keys: Any,
     t0 = time.perf_counter()
     init = jax.jit(jax.vmap(init_one)).lower(keys, arrs).compile()
     k_run, st0 = jax.eval_shape(jax.vmap(init_one), keys, arrs)
-    run = jax.jit(jax.vmap(run_one)).lower(k_run, st0, arrs).compile()
+    if shared_key:
+        k_run = jax.ShapeDtypeStruct(k_run.shape[1:], k_run.dtype)
+    run = jax.jit(jax.vmap(run_one, in_axes=(None if shared_key else 0, 0, 0))).lower(
+        k_run, st0, arrs).compile()
     if len(_BATCHED) > 16:
         _BATCHED.clear()
     _BATCHED[key] = (init, run)
