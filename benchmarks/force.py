@@ -272,8 +272,8 @@ def main(argv: list[str] | None = None) -> int:
         data = {key: v[rep] for key, v in pr3.items() if key != "shape"}
         its = WARM if warm else COLD
         init = None
-        if warm:
-            prev = call(data, dt, COLD, False, tile=tile)
+        if warm:  # start from the cold solution (wide layout: one compile per batch size)
+            prev = call(data, dt, COLD, False)
             init = (prev.forces, prev.dual)
         t0 = time.perf_counter()
         jax.block_until_ready(call(data, dt, its, False, init, tile=tile))
