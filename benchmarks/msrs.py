@@ -72,12 +72,19 @@ def toppra_time(points, knots, vmax, amax, grid=2001):
     return dur, time.perf_counter() - t0
 
 
-def timeit(f, reps):
-    ts = []
+CPU: dict = {}  # CPU-time medians of the last timeit call (process_time), by key
+
+
+def timeit(f, reps, key=None):
+    """Median and min wall time of reps calls; the CPU-time median goes to CPU[key]."""
+    ts, cs = [], []
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         f()
         ts.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+    if key is not None:
+        CPU[key] = statistics.median(cs)
     return statistics.median(ts), min(ts)
 
 
@@ -111,6 +118,7 @@ def main(argv=None) -> int:
                      "n": n, "note": note})
         print(f"{metric:28s} {case:24s} {value:12.6g} {unit} (n={n}) {note}", flush=True)
 
+    load0 = __import__("os").getloadavg()
     rng = np.random.default_rng(0)
     # 1. straight rest-to-rest segments vs ruckig
     for mode in msrs.MODES:
@@ -175,16 +183,19 @@ def main(argv=None) -> int:
     lims = [msrs.pad_limits(x, d) for x in (V6, A6, J6)]
     for m in msrs.MODES:
         with jax.enable_x64(True):
-            args_ = (b, c, st, *lims, msrs._params(None), np.float64(0.0), m, 1)
+            args_ = (b, c, st, *lims, msrs._params(None), np.float64(0.0), m, 0)
             t0 = time.perf_counter()
             jax.block_until_ready(msrs._plan_jit(*args_))
             row("compile_s", f"20pt_{m}", time.perf_counter() - t0, "s", 1,
                 "first call incl. tracing (persistent cache may hit)")
-            med, mn = timeit(lambda a=args_: jax.block_until_ready(msrs._plan_jit(*a)), reps)
+            med, mn = timeit(lambda a=args_: jax.block_until_ready(msrs._plan_jit(*a)), reps,
+                             "k")
         row("plan_20pt_kernel_median", m, 1e3 * med, "ms", reps, "goal <= 1")
         row("plan_20pt_kernel_min", m, 1e3 * mn, "ms", reps)
-        med, mn = timeit(lambda m=m: msrs.plan(p20, V6, A6, J6, mode=m), reps)
+        row("plan_20pt_kernel_cpu_median", m, 1e3 * CPU["k"], "ms", reps, "process_time")
+        med, mn = timeit(lambda m=m: msrs.plan(p20, V6, A6, J6, mode=m), reps, "p")
         row("plan_20pt_end_to_end_median", m, 1e3 * med, "ms", reps, "incl. Python/padding")
+        row("plan_20pt_end_to_end_cpu_median", m, 1e3 * CPU["p"], "ms", reps, "process_time")
     _, rt20 = toppra_time(p20.points, p20.point_lambda, V6, A6)
     row("toppra_runtime", "20pt_2001_gridpoints", 1e3 * rt20, "ms", 1)
 
@@ -197,16 +208,18 @@ def main(argv=None) -> int:
     blims = [msrs.pad_limits(np.broadcast_to(x, (n_batch, 6)), db) for x in (V6, A6, J6)]
     for m in msrs.MODES:
         with jax.enable_x64(True):
-            bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 1)
+            bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 0)
             t0 = time.perf_counter()
             jax.block_until_ready(msrs._plan_batch_jit(*bargs))
             row("compile_s", f"batch{n_batch}_{m}", time.perf_counter() - t0, "s")
             med, mn = timeit(lambda a=bargs: jax.block_until_ready(msrs._plan_batch_jit(*a)),
-                             max(3, reps // 5))
+                             max(3, reps // 5), "b")
         row(f"batch{n_batch}_median", m, 1e3 * med, "ms", max(3, reps // 5), "goal <= 100")
         row(f"batch{n_batch}_min", m, 1e3 * mn, "ms", max(3, reps // 5))
+        row(f"batch{n_batch}_cpu_median", m, 1e3 * CPU["b"], "ms", max(3, reps // 5),
+            "process_time (both cores)")
         with jax.enable_x64(True):
-            bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 1, True)
+            bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 0, True)
             jax.block_until_ready(msrs._plan_batch_jit(*bargs))
             med, mn = timeit(lambda a=bargs: jax.block_until_ready(msrs._plan_batch_jit(*a)),
                              max(3, reps // 5))
@@ -225,9 +238,10 @@ def main(argv=None) -> int:
         tr = msrs.plan({"kind": "polyline", "points": pts, "blend": 0.1}, V6, A6, J6, mode=m)
         extra = pts[-1] + np.array([[0.3, -0.2, 0.1, 0.0, 0.2, -0.1]])
         tr.append(extra, 0.5 * tr.duration)  # compile
-        med, mn = timeit(lambda tr=tr, e=extra: tr.append(e, 0.5 * tr.duration), reps)
+        med, mn = timeit(lambda tr=tr, e=extra: tr.append(e, 0.5 * tr.duration), reps, "a")
         row("append_replan_median", m, 1e3 * med, "ms", reps, "goal <= 1")
         row("append_replan_min", m, 1e3 * mn, "ms", reps)
+        row("append_replan_cpu_median", m, 1e3 * CPU["a"], "ms", reps, "process_time")
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -247,7 +261,10 @@ def main(argv=None) -> int:
         "- generator: see benchmarks/msrs.py docstring (seeded random smooth 6-joint paths)",
         "- note: timings measured while other jobs shared the CPU are noisy; rerun on a "
         "quiet machine.",
-        f"- load average at the end of the run: {__import__('os').getloadavg()[0]:.1f}", "",
+        f"- load average (1, 5, 15 min) at the start: {load0[0]:.1f}, {load0[1]:.1f}, "
+        f"{load0[2]:.1f}; at the end: {__import__('os').getloadavg()[0]:.1f} "
+        "(2 cores: timings above load ~1 are inflated; CPU-time rows are less affected)",
+        "- improved = chunk merge only (rounds=0, the default of jaxdex.msrs.plan)", "",
     ]
     val = {(r["metric"], r["case"]): r["value"] for r in rows}
     nb = n_batch

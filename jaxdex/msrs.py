@@ -32,7 +32,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache, cached_property, partial
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -53,8 +53,7 @@ from jaxdex.paths import (
 MODES = ("original", "improved")
 
 
-@dataclass(frozen=True)
-class Spline:
+class Spline(NamedTuple):
     """One spline of lambda(t): times, path parameter, speeds at its ends, peak speed."""
 
     t0: float
@@ -84,7 +83,7 @@ class Trajectory:
     splines: list[Spline]
     time_original: float
     switch_time: float | None = None
-    rounds: int = 1
+    rounds: int = 0
     meta: dict = field(default_factory=dict)
 
     @cached_property
@@ -177,8 +176,9 @@ def joint_bucket(d: int) -> int:
 def pad_limits(lim: np.ndarray, d: int) -> np.ndarray:
     """Limits (..., d0) padded with ones to (..., d)."""
     lim = np.asarray(lim, np.float64)
-    pad = [(0, 0)] * (lim.ndim - 1) + [(0, d - lim.shape[-1])]
-    return np.pad(lim, pad, constant_values=1.0)
+    out = np.ones(lim.shape[:-1] + (d,))
+    out[..., :lim.shape[-1]] = lim
+    return out
 
 
 def pad_path(p: PPath, cells: int, joints: int | None = None
@@ -186,25 +186,45 @@ def pad_path(p: PPath, cells: int, joints: int | None = None
     """breaks (cells+1,), coefs (cells, 6, joints), stops (cells+1,): the path padded with
     empty cells at the end (and zero joints)."""
     P = p.pieces
-    extra = cells - P
-    if extra < 0:
+    if cells < P:
         raise ValueError("cells < path pieces")
-    end = evaluate(p, np.array([p.length]))[0]
-    c = np.zeros((extra, p.coefs.shape[1], p.dof))
-    c[:, 0] = end
-    breaks = np.concatenate([p.breaks, np.full(extra, p.breaks[-1])])
-    stops = np.concatenate([p.stops, np.ones(extra, bool)])
-    coefs = np.concatenate([p.coefs, c])
-    if joints is not None and joints > p.dof:
-        coefs = np.pad(coefs, [(0, 0), (0, 0), (0, joints - p.dof)])
+    d = max(p.dof, joints or 0)
+    breaks = np.full(cells + 1, p.breaks[-1])
+    breaks[:P + 1] = p.breaks
+    stops = np.ones(cells + 1, bool)
+    stops[:P + 1] = p.stops
+    coefs = np.zeros((cells, p.coefs.shape[1], d))
+    coefs[:P, :, :p.dof] = p.coefs
+    # the end point: the last piece at its full length
+    last = p.coefs[-1]
+    x = p.breaks[-1] - p.breaks[-2]
+    coefs[P:, 0, :p.dof] = (x ** np.arange(last.shape[0])) @ last
     return breaks, coefs, stops
 
 
 @partial(jax.jit, static_argnames=("mode", "rounds", "verify"))
 def _plan_jit(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode, rounds,
               verify=False):
-    return K.plan_law(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode=mode,
-                      rounds=rounds, verify=verify)
+    """plan_law of one path, packed into one float vector (one device-to-host copy)."""
+    law, info = K.plan_law(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode=mode,
+                           rounds=rounds, verify=verify)
+    return jnp.concatenate([jnp.ravel(x).astype(coefs.dtype) for x in (*law, *info)])
+
+
+def _unpack(flat: np.ndarray, cells: int) -> tuple[K.TimeLaw, K.PlanInfo]:
+    """Inverse of the packing of ``_plan_jit`` (numpy views)."""
+    N, G = 7 * cells, cells
+    sizes = [N] * 5 + [1, G + 1, G + 1, G + 1, G, G] + [1] * 5
+    out, i = [], 0
+    for n in sizes:
+        out.append(flat[i:i + n])
+        i += n
+    law = list(out[:11])
+    law[5] = law[5][0]
+    law[10] = law[10] > 0.5
+    info = [x[0] for x in out[11:]]
+    info[3], info[4] = bool(info[3] > 0.5), bool(info[4] > 0.5)
+    return K.TimeLaw(*law), K.PlanInfo(*info)
 
 
 @partial(jax.jit, static_argnames=("mode", "rounds", "verify"))
@@ -227,21 +247,20 @@ def _params(params: K.MSRSParams | None) -> K.MSRSParams:
 
 def _call(p: PPath, vmax, amax, jmax, w0, mode, rounds, params):
     d = joint_bucket(p.dof)
-    breaks, coefs, stops = pad_path(p, bucket(p.pieces), d)
+    cells = bucket(p.pieces)
+    breaks, coefs, stops = pad_path(p, cells, d)
     lims = [pad_limits(x, d) for x in (vmax, amax, jmax)]
     with jax.enable_x64(True):
-        law, info = _plan_jit(breaks, coefs, stops, *lims, _params(params), np.float64(w0),
-                              mode, rounds)
-        return jax.tree.map(np.asarray, (law, info))
+        flat = _plan_jit(breaks, coefs, stops, *lims, _params(params), np.float64(w0),
+                         mode, rounds)
+        return _unpack(np.asarray(flat), cells)
 
 
 def _splines(law: K.TimeLaw) -> list[Spline]:
-    out = []
-    for g in np.nonzero(law.valid)[0]:
-        out.append(Spline(float(law.node_t[g]), float(law.node_t[g + 1]),
-                          float(law.node_lam[g]), float(law.node_lam[g + 1]),
-                          float(law.node_v[g]), float(law.node_v[g + 1]), float(law.peak[g])))
-    return out
+    g = np.nonzero(law.valid)[0]
+    cols = (law.node_t[g], law.node_t[g + 1], law.node_lam[g], law.node_lam[g + 1],
+            law.node_v[g], law.node_v[g + 1], law.peak[g])
+    return [Spline(*r) for r in zip(*(c.tolist() for c in cols), strict=True)]
 
 
 def _trajectory(p, vmax, amax, jmax, mode, law, info, rounds) -> Trajectory:
@@ -274,7 +293,7 @@ def as_path(path: PathSpec | PPath | Mapping, sub: int | None = None) -> PPath:
 
 
 def plan(path: PathSpec | PPath | Mapping, vmax: Any, amax: Any, jmax: Any, *,
-         mode: str = "improved", rounds: int = 1, sub: int | None = None,
+         mode: str = "improved", rounds: int = 0, sub: int | None = None,
          params: K.MSRSParams | None = None) -> Trajectory:
     """MSRS trajectory along path with per-joint limits (d,) each; rest to rest."""
     _check_mode(mode)
@@ -285,7 +304,7 @@ def plan(path: PathSpec | PPath | Mapping, vmax: Any, amax: Any, jmax: Any, *,
 
 
 def plan_batch(paths: Sequence[PPath], vmax: Any, amax: Any, jmax: Any, *,
-               mode: str = "improved", rounds: int = 1,
+               mode: str = "improved", rounds: int = 0,
                params: K.MSRSParams | None = None, verify: bool = False
                ) -> tuple[np.ndarray, K.TimeLaw, K.PlanInfo]:
     """Batched MSRS over B paths with the same number of joints.

@@ -28,19 +28,24 @@ Method (branch-free, fixed iteration counts, vmappable over paths of equal P):
 3. Original MSRS. Node caps = ``node`` * min(Vcap of the two cells) (0 at ``stops``);
    node speeds w (P+1,) from a forward pass (accelerating limits) and a backward pass
    (decelerating limits) (lax.scan) with the closed-form reach of a zero-to-zero
-   acceleration S-curve; the limits of a cell are taken at 12 speed levels (``LEVELS``,
-   fractions of its larger node cap) and a step reaches the best min(level, reach with
-   the limits at that level), so a slow cell is not held to the limits at its cap.
-   Each cell gets one spline w_i -> peak -> w_{i+1}, the peak as high as fits the cell
-   with the limits taken at the peak itself (``best_peak``, bisection), so a slow spline
-   gets a large acceleration budget. Every spline starts and ends with zero path acceleration.
-4. Improved MSRS (Vass). A scan over the splines merges consecutive splines of a
-   monotone-velocity section into one (the path acceleration no longer returns to zero
-   at the cells between them) when the merged spline fits and is faster, with the
-   limits of all merged cells at its top speed (trial and error; a rejected trial keeps
-   the splines). Node speeds between the merged groups are then recomputed (passes on
-   the groups) and the group peaks re-optimised; ``rounds`` repeats this. The best plan
-   is kept, so improved is never slower than original.
+   acceleration S-curve; the limits of a cell are taken at 8 speed levels (``LEVELS``,
+   fractions of its larger node cap; 12 levels cost 0.15 % less duration and 35 % more
+   pass time) and a step reaches the best min(level, reach with the limits at that
+   level), so a slow cell is not held to the limits at its cap. Each cell gets one
+   spline w_i -> peak -> w_{i+1}, the peak as high as fits the cell with the limits
+   taken at the peak itself (``best_peak``, bisection); the lowest peak also tries the
+   limits of the pass levels (limits at a lower speed need not have a larger jerk bound,
+   so without this a spline could overshoot its cell). Every spline starts and ends with
+   zero path acceleration.
+4. Improved MSRS (Vass). Per-cell limit tables at TABLE speeds (``speed_table``).
+   ``_chunk_merge``: chunks of 2..MERGE consecutive splines of a monotone-velocity run
+   become one spline whose path acceleration does not return to zero at the inner
+   nodes; its (A, J) is a trial from the tables, accepted only when every cell keeps its
+   own limits at the speeds it actually sees (closed-form position at which the
+   S-curve passes a speed, ``scurve_pos``). A dynamic programme picks the fastest split
+   into single cells and chunks, so improved is never slower than original. ``rounds``
+   > 0 adds greedy merge rounds (``_merge_scan``: limits of the merged cells at the top
+   speed) with node speeds recomputed on the groups; the best plan is kept.
 
 Padding: paths of different sizes are batched by appending zero-length cells (breaks
 repeated at the end, constant coefficients, stop flags True); they add empty splines.
@@ -57,7 +62,7 @@ from jax import Array
 
 BIG = 1e9
 TINY = 1e-12
-UNROLL = 8  # scan unroll factor (static)
+UNROLL = 1  # scan unroll factor (static)
 
 
 class MSRSParams(NamedTuple):
@@ -264,7 +269,7 @@ def reach(w: Array, d: Array, A: Array, J: Array) -> Array:
     return w + jnp.maximum(jnp.where(d >= dstar, dl, ds), 0.0)
 
 
-LEVELS = (1.0, 0.95, 0.9, 0.85, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1)
+LEVELS = (1.0, 0.93, 0.86, 0.78, 0.68, 0.55, 0.4, 0.2)
 
 
 def node_speeds(h: Array, lim: Limits, top: Array, ncap: Array, w0: Array) -> Array:
@@ -316,7 +321,7 @@ class Peaks(NamedTuple):
 
 
 def best_peak(wa: Array, wb: Array, cl: CellLimits, lims: tuple, cjc: Array,
-              bisect: int = 16, table: tuple | None = None,
+              bisect: int = 14, table: tuple | None = None,
               levels: tuple | None = None) -> Peaks:
     """Spline wa -> peak -> wb over each cell (G,), limits taken at the peak.
 
@@ -755,13 +760,13 @@ def verify_ratio(law: TimeLaw, breaks: Array, coefs: Array, vmax: Array, amax: A
 
 def plan_law(breaks: Array, coefs: Array, stops: Array, vmax: Array, amax: Array,
              jmax: Array, params: MSRSParams, w0: Array | float = 0.0, *,
-             mode: str = "improved", rounds: int = 1, samples: int = 17,
+             mode: str = "improved", rounds: int = 0, samples: int = 17,
              verify: bool = False) -> tuple[TimeLaw, PlanInfo]:
     """MSRS time law of one path.
 
     breaks (P+1,), coefs (P, 6, d), stops (P+1,) bool, vmax/amax/jmax (d,), w0 () start
     speed (0 = rest; > 0 only for re-planning from a spline boundary). mode "original" |
-    "improved" (static), rounds: improvement rounds (static), verify (static): also
+    "improved" (static), rounds: extra greedy merge rounds (static), verify (static): also
     sample the law against the limits (``info.max_ratio``; NaN without). The limits rest
     on rigorous cell bounds, so verify is a check, not a repair. Returns (TimeLaw, PlanInfo).
     """
