@@ -309,3 +309,17 @@ def test_append_and_modify_are_continuous(blend):
         np.testing.assert_allclose(end[1][0], 0.0, atol=1e-9)
     with pytest.raises(UserError, match="too late"):
         old.modify([[2.2, 1.6], [3.0, 2.0]], old.duration * 0.999)
+
+
+@pytest.mark.parametrize("mode", ["original", "improved"])
+def test_every_spline_ends_on_its_node(mode):
+    """The time law is continuous in lambda: each spline covers exactly its cells (seed 1
+    of the benchmark generator overshot two cells by 0.5-0.7 % before the pass levels
+    were tried at the lowest peak)."""
+    for seed in (1, 2):
+        traj = msrs.plan(cubic_spline(random_spline(seed)), V6, A6, J6, mode=mode)
+        ends = np.array([s.t1 for s in traj.splines])
+        lam_end = traj.lam(ends * (1 - 1e-12))[0]
+        np.testing.assert_allclose(lam_end, [s.lam1 for s in traj.splines], rtol=0, atol=1e-8)
+        ld = traj.lam(np.array([s.t0 for s in traj.splines]))[1]
+        np.testing.assert_allclose(ld, [s.v0 for s in traj.splines], atol=1e-9)
