@@ -180,13 +180,16 @@ class GlobalOptions:
     (``jaxdex.local_plan.plan``, ``anneal_chains`` x ``anneal_steps``, ``anneal_phases``
     phases per edge, None = the scene's) whose agents roll / slide; its final contacts
     become new candidates (chained edges). All annealed edges share one compiled kernel.
-    anneal_batch: the annealed edges of one expansion are solved in ONE vmapped annealing
-    call (:meth:`GlobalPlanner.annealed_edges`: the per-edge problems stacked along a
-    leading axis, the batch padded to a power of two so few shapes compile; same keys
-    and result as one ``local_plan.plan`` per edge); False (default): one call per edge,
-    because on CPU the vmapped call measured 5x slower per chain-step than one call per
-    edge (benchmarks/results/global_plan.anneal_batch.md: 4 edges x 128 chains x 300
-    steps, 531 s vs 102 s of annealing on the shared 2-core machine).
+    anneal_batch (default True): the annealed edges of one expansion are solved in
+    vmapped annealing calls of ``anneal_bucket`` edges each (:meth:`GlobalPlanner
+    .annealed_edges`: the per-edge problems stacked along a leading axis, one compiled
+    batch size per search), the edges left over (fewer than a bucket) one
+    ``local_plan.plan`` call each, so a batch is never padded; False: one call per edge.
+    Measured (benchmarks/results/global_plan.anneal_batch.md, 4 edges x 64 chains x 150
+    steps, steady state, shared 2-core machine at load 10): batched 4.97 CPU s / 15.1 s
+    wall vs one at a time 5.75 / 18.5 (1.16x CPU); session 3's 0.19x (per-edge keys,
+    before the tiled force solve) is not reproduced; per-edge keys now cost 7.1 CPU s.
+    anneal_shared_key: one run key for the edges of a batch (see ``_batched_anneal``).
     mu_margin: friction margin of the exact force solves: every contact of a state (all
     resting: agents and pseudo-agents) uses mu * mu_margin (``jaxdex.problem.MU_MARGIN``,
     as the local planner's rolling / resting contacts), so planned forces keep a slip
@@ -227,7 +230,8 @@ class GlobalOptions:
     anneal_phases: int | None = 8
     mu_margin: float = MU_MARGIN
     load_transfer: bool = True
-    anneal_batch: bool = False
+    anneal_batch: bool = True
+    anneal_bucket: int = 4
     anneal_shared_key: bool = True
     stability: float = 0.05
 
@@ -1199,8 +1203,12 @@ class GlobalPlanner:
                     continue
                 carried.append((b, phases, cs))
             if anneal:  # all of this node's annealed edges in one batched call
-                got = (self.annealed_edges(pose, anneal, cs) if o.anneal_batch
-                       else [self.annealed_edge(pose, b, cs) for b in anneal])
+                nb = (len(anneal) // o.anneal_bucket * o.anneal_bucket
+                      if o.anneal_batch and o.anneal_bucket > 0 else 0)
+                got = []
+                for g0 in range(0, nb, o.anneal_bucket):  # full buckets: one batched call
+                    got += self.annealed_edges(pose, anneal[g0: g0 + o.anneal_bucket], cs)
+                got += [self.annealed_edge(pose, b, cs) for b in anneal[nb:]]
                 for b, res in zip(anneal, got, strict=True):
                     carried.append((b, *(res if res is not None else (None, cs))))
             for b, phases, cb in carried:
