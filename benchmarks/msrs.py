@@ -2,6 +2,8 @@
 
     .venv/bin/python benchmarks/msrs.py            # full (50 paths, 1000-path batch)
     .venv/bin/python benchmarks/msrs.py --quick    # smoke run (writes msrs.quick.*)
+    .venv/bin/python benchmarks/msrs.py --ab REV   # kernel of git REV vs this one, same
+                                                   # process, interleaved (msrs.ab.md)
 
 Random smooth path generator (seeded, ``gen_path``): seed s -> numpy default_rng(s),
 n = 8 points in d = 6 joints, points = cumulative sum of N(0, 0.5^2) rad steps, cubic
@@ -95,11 +97,88 @@ def max_ratio(traj, dt=1e-3):
                (np.abs(qddd) / traj.jmax).max())
 
 
+def ab(rev: str, out: Path, reps: int = 40) -> int:
+    """Kernel (plan_law, jitted) of git revision rev vs the working tree, same process and
+    inputs, calls interleaved: wall and CPU medians, durations; 20-point path and a
+    batch of 200 paths."""
+    import importlib.util
+    import os
+    import subprocess
+    import tempfile
+    from functools import partial
+
+    import jax
+    from jaxdex.kernels import msrs as K
+
+    from jaxdex import msrs
+    from jaxdex.paths import cubic_spline
+
+    src = subprocess.run(["git", "show", f"{rev}:kernels/msrs.py"], cwd=ROOT, check=True,
+                         capture_output=True, text=True).stdout
+    with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as f:
+        f.write(src)
+    spec = importlib.util.spec_from_file_location("msrs_rev", f.name)
+    old = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(old)
+    load0 = os.getloadavg()
+    lines = [f"# MSRS kernel: {rev} vs working tree (same process, interleaved)", "",
+             f"- load average at the start: {load0[0]:.1f}; command: `.venv/bin/python "
+             f"benchmarks/msrs.py --ab {rev}`", "",
+             "| case | mode | rev wall ms | new wall ms | rev CPU ms | new CPU ms | "
+             "rev duration | new duration |", "|---|---|---|---|---|---|---|---|"]
+    p20 = cubic_spline(gen_path(7, n=20))
+    d = msrs.joint_bucket(6)
+    one = msrs.pad_path(p20, msrs.bucket(p20.pieces), d)
+    bp = [cubic_spline(gen_path(5000 + s)) for s in range(200)]
+    pads = [msrs.pad_path(p, 32, d) for p in bp]
+    many = [np.stack([x[k] for x in pads]) for k in range(3)]
+    lims = [msrs.pad_limits(x, d) for x in (V6, A6, J6)]
+    with jax.enable_x64(True):
+        for case, (b, c, st), batch in (("20pt", one, False), ("batch200", many, True)):
+            for mode, r_old in (("original", 1), ("improved", 1)):
+                fs = []
+                for mod, r in ((old, r_old), (K, 0)):
+                    prm = mod.MSRSParams(*(np.asarray(x) for x in mod.default_params()))
+                    f = partial(mod.plan_law, mode=mode, rounds=r)
+                    if batch:
+                        lb = [np.broadcast_to(x, (200, d)) for x in lims]
+                        g = jax.jit(lambda b, c, s, f=f, lb=lb, prm=prm: jax.vmap(
+                            lambda b, c, s, v, a, j: f(b, c, s, v, a, j, prm))(b, c, s, *lb))
+                    else:
+                        g = jax.jit(lambda b, c, s, f=f, prm=prm: f(b, c, s, *lims, prm))
+                    jax.block_until_ready(g(b, c, st))
+                    fs.append(g)
+                w = [[], []]
+                cp = [[], []]
+                n = max(5, reps // 8) if batch else reps
+                for _ in range(n):
+                    for i, g in enumerate(fs):
+                        t0, c0 = time.perf_counter(), time.process_time()
+                        jax.block_until_ready(g(b, c, st))
+                        w[i].append(time.perf_counter() - t0)
+                        cp[i].append(time.process_time() - c0)
+                durs = [float(np.sum(np.asarray(g(b, c, st)[0].duration))) for g in fs]
+                med = [1e3 * statistics.median(x) for x in w + cp]
+                lines.append(f"| {case} | {mode} | {med[0]:.3f} | {med[1]:.3f} | {med[2]:.3f} | "
+                             f"{med[3]:.3f} | {durs[0]:.4f} | {durs[1]:.4f} |")
+                print(lines[-1], flush=True)
+    lines += ["", f"- load average at the end: {os.getloadavg()[0]:.1f}; rev improved used "
+              "rounds=1 (its default), the working tree rounds=0 (its default); durations "
+              "are sums over the batch"]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "msrs.ab.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out / 'msrs.ab.md'}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--ab", metavar="REV", help="compare the kernel of git REV (see above)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = ap.parse_args(argv)
+    if args.ab:
+        return ab(args.ab, Path(args.out))
 
     import jax
 
