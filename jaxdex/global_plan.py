@@ -29,9 +29,10 @@ agent, an index into a candidate set of body-frame contact points on the object 
   CPU) one local plan each; at most ``anneal_edges`` per search;
 - relocation: agent i releases; the other agents plus the pseudo-agents (object corners or
   support points touching a plane obstacle, with the obstacle's mu) must hold the object
-  (exact solve); the fingertip retreats along its normal, travels around the object on a
-  path pushed out to a clearance (checked densely against the object, obstacles, the other
-  fingertips and its workspace) and lands on a candidate contact; the new contact set must
+  (exact solve) in a stable hold (:func:`hold_stiffness`; every state is held to this);
+  the fingertip retreats along its normal, travels around the object on a path pushed out
+  to a clearance (checked densely against the object, obstacles, the other fingertips and
+  its workspace) and lands on a candidate contact; the new contact set must
   be in equilibrium again. A static unload phase (fingertip still at its contact, already
   released) comes first and a static touch phase (at the landing point, still released)
   before the place phase, so forces change only while nothing moves.
