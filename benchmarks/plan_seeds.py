@@ -34,7 +34,17 @@ RESULTS = ROOT / "benchmarks" / "results"
 SCENES = ("box_3f_rotate", "sphere_3f_roll", "planar_box_3f")
 FIELDS = ("scene", "seed", "chains", "steps", "rc", "feasible", "validation", "check",
           "check_supported", "nominal_pos_err_mm", "nominal_ang_err_deg", "energy",
-          "run_s", "compile_s", "wall_s", "cpu_s", "error")
+          "run_s", "compile_s", "wall_s", "cpu_s", "commit", "error")
+
+
+def _commit() -> str:
+    """HEAD's short hash, with ``+`` when the tracked files differ from it."""
+    git = ["git", "-C", str(ROOT)]
+    head = subprocess.run([*git, "rev-parse", "--short", "HEAD"], capture_output=True,
+                          text=True).stdout.strip()
+    dirty = subprocess.run([*git, "diff", "--quiet", "HEAD", "--", "jaxdex", "kernels",
+                            "configs"]).returncode != 0
+    return head + ("+" if dirty else "")
 
 
 def _children_cpu() -> float:
@@ -51,10 +61,10 @@ def run_one(scene: str, seed: int, chains: int | None, steps: int | None, tmp: P
            "--check-randomise", "0"]
     cmd += ["--chains", str(chains)] if chains else []
     cmd += ["--steps", str(steps)] if steps else []
-    c0, t0 = _children_cpu(), time.perf_counter()
+    commit, c0, t0 = _commit(), _children_cpu(), time.perf_counter()
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, cwd=ROOT)
     row = {k: "" for k in FIELDS}
-    row.update(scene=scene, seed=seed, rc=r.returncode,
+    row.update(scene=scene, seed=seed, rc=r.returncode, commit=commit,
                wall_s=round(time.perf_counter() - t0, 2),
                cpu_s=round(_children_cpu() - c0, 2))
     try:
@@ -100,7 +110,8 @@ def write_results(rows: list[dict], name: str, wall: float, argv: list[str]) -> 
         "- per run: `jaxdex plan SCENE --seed S --check --check-randomise 0` (scene's"
         " [planner] chains / steps unless given); feasible = exact Clarabel check ok in every"
         " phase, no collision; check = nominal physics check, C MuJoCo (5 mm / 3 deg)",
-        f"- wall time: {wall:.0f} s ({len(rows)} runs)", "",
+        f"- wall time: {wall:.0f} s ({len(rows)} runs); code: commits "
+        f"{', '.join(dict.fromkeys(r['commit'] for r in rows))} (column commit of the csv)", "",
         "| scene | chains x steps | feasible | validation | check pass | median run s "
         "| max run s | median CPU s | median compile s |",
         "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
