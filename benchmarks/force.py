@@ -30,6 +30,7 @@ SHAPES = {3: ("sphere", "box", "cylinder", "ellipsoid"), 2: ("disk", "rectangle"
 COLD, WARM = 20, 8  # the planner's cold / warm iterations (jaxdex.problem)
 FIELDS = ["solver", "dtype", "dim", "k", "metric", "value", "batch", "iters", "tile", "layout"]
 TILES = (8, 16, 32, 64)  # tile sizes compared with the wide layout (solve_relaxed(tile=...))
+STUDY_TILE = 32  # the accuracy study is also run in this tiled layout (best by CPU time)
 CLAR_N = 200  # Clarabel problems re-timed next to every throughput measurement
 
 
@@ -189,11 +190,13 @@ def main(argv: list[str] | None = None) -> int:
                   f"solver {sec['solver_cpu'] * 1e6:.0f} us CPU, feasible {feas.mean():.2f}",
                   file=sys.stderr)
     padded = {dim: cat([pad(sets[dim, k][0], max(KS)) for k in KS]) for dim in (3, 2)}
-    for dtn in ("float64", "float32"):
+    study = [(d, t) for d in ("float64", "float32") for t in (0, STUDY_TILE)]
+    for dtn, tile in study:  # the wide layout and the tiled one (the planner's)
         dt = jnp.dtype(dtn)
         agg = []
+        solver = "relaxed_cold_tiled" if tile else "relaxed_cold"
         for dim in (3, 2):
-            res_all = jax.block_until_ready(call(padded[dim], dt, COLD, dim == 2))
+            res_all = jax.block_until_ready(call(padded[dim], dt, COLD, dim == 2, tile=tile))
             for i, k in enumerate(KS):
                 pr, feas, tot = sets[dim, k]
                 sl = slice(i * per, (i + 1) * per)
@@ -202,8 +205,9 @@ def main(argv: list[str] | None = None) -> int:
                 acc = accuracy(pr, feas, tot, res)
                 agg.append((pr, feas, tot, res))
                 for name, v in acc.items():
-                    add("relaxed_cold", name, v, dtype=dtn, dim=dim, k=k, batch=per, iters=COLD)
-                print(f"{dtn} {dim}D k={k}: {acc}", file=sys.stderr)
+                    add(solver, name, v, dtype=dtn, dim=dim, k=k, batch=per, iters=COLD,
+                        tile=tile)
+                print(f"{dtn} tile={tile} {dim}D k={k}: {acc}", file=sys.stderr)
         f = np.concatenate([np.asarray(r.feasible) for _, _, _, r in agg])
         fr = np.concatenate([x[1] for x in agg])
         rel = np.concatenate([
@@ -211,9 +215,9 @@ def main(argv: list[str] | None = None) -> int:
             for _, fe, t, r in agg
         ])
         cv = max(r_["value"] for r_ in rows if r_["metric"] == "cone_violation_max"
-                 and r_.get("dtype") == dtn and r_["solver"] == "relaxed_cold")
+                 and r_.get("dtype") == dtn and r_["solver"] == solver)
         nn = sum(r_["value"] for r_ in rows if r_["metric"] == "nan"
-                 and r_.get("dtype") == dtn and r_["solver"] == "relaxed_cold")
+                 and r_.get("dtype") == dtn and r_["solver"] == solver)
         for name, v in (("agreement", float(np.mean(f == fr))),
                         ("false_feasible", int(np.sum(f & ~fr))),
                         ("false_infeasible", int(np.sum(~f & fr))),
@@ -223,7 +227,9 @@ def main(argv: list[str] | None = None) -> int:
                         ("total_relerr_median", float(np.median(rel))),
                         ("total_relerr_p99", float(np.percentile(rel, 99))),
                         ("problems", int(len(f)))):
-            add("relaxed_cold", name, v, dtype=dtn, dim="all", k="all", iters=COLD)
+            add(solver, name, v, dtype=dtn, dim="all", k="all", iters=COLD, tile=tile)
+        if tile:
+            continue
         deg = degenerate_cases()
         r = call(deg, dt, COLD, False)
         nan = sum(int(np.sum(~np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(r))
@@ -406,7 +412,8 @@ def write_md(path, rows, host, stamp, args, n_study) -> None:
          and r.get("batch") not in (None, "") and r["metric"] in (
              "agreement", "false_feasible", "false_infeasible", "total_relerr_median",
              "total_relerr_p99", "cone_violation_max", "nan") and r.get("iters") == COLD),
-        ("All problems together", lambda r: r.get("dim") == "all"),
+        (f"All problems together (relaxed_cold_tiled: solve_relaxed(..., tile={STUDY_TILE}))",
+         lambda r: r.get("dim") == "all"),
         ("Degenerate input (6 cases)", lambda r: r["metric"].startswith("degenerate")),
         ("Iterations (k = 3, float32)", lambda r: r.get("batch") in (None, "")
          and r.get("dim") in (2, 3) and r["metric"] in (
