@@ -28,10 +28,11 @@ Method (branch-free, fixed iteration counts, vmappable over paths of equal P):
 3. Original MSRS. Node caps = ``node`` * min(Vcap of the two cells) (0 at ``stops``);
    node speeds w (P+1,) from a forward pass (accelerating limits) and a backward pass
    (decelerating limits) (lax.scan) with the closed-form reach of a zero-to-zero
-   acceleration S-curve; the limits of a cell are taken at 8 speed levels (``LEVELS``,
-   fractions of its larger node cap; 12 levels cost 0.15 % less duration and 35 % more
-   pass time) and a step reaches the best min(level, reach with the limits at that
-   level), so a slow cell is not held to the limits at its cap. Each cell gets one
+   acceleration S-curve; the limits of a cell are taken at 12 speed levels (``LEVELS``,
+   fractions of its larger node cap; 8 levels saved ~25 % of the pass time, not
+   measurable in the whole kernel under load, for 0.15 % longer durations) and a step
+   reaches the best min(level, reach with the limits at that level), so a slow cell is
+   not held to the limits at its cap. Each cell gets one
    spline w_i -> peak -> w_{i+1}, the peak as high as fits the cell with the limits
    taken at the peak itself (``best_peak``, bisection); the lowest peak also tries the
    limits of the pass levels (limits at a lower speed need not have a larger jerk bound,
@@ -44,7 +45,7 @@ Method (branch-free, fixed iteration counts, vmappable over paths of equal P):
    own limits at the speeds it actually sees (closed-form position at which the
    S-curve passes a speed, ``scurve_pos``). A dynamic programme picks the fastest split
    into single cells and chunks, so improved is never slower than original. ``rounds``
-   > 0 adds greedy merge rounds (``_merge_scan``: limits of the merged cells at the top
+   (default 1) adds greedy merge rounds (``_merge_scan``: limits of the merged cells at the top
    speed) with node speeds recomputed on the groups; the best plan is kept.
 
 Padding: paths of different sizes are batched by appending zero-length cells (breaks
@@ -269,7 +270,7 @@ def reach(w: Array, d: Array, A: Array, J: Array) -> Array:
     return w + jnp.maximum(jnp.where(d >= dstar, dl, ds), 0.0)
 
 
-LEVELS = (1.0, 0.93, 0.86, 0.78, 0.68, 0.55, 0.4, 0.2)
+LEVELS = (1.0, 0.95, 0.9, 0.85, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1)
 
 
 def node_speeds(h: Array, lim: Limits, top: Array, ncap: Array, w0: Array) -> Array:
@@ -760,7 +761,7 @@ def verify_ratio(law: TimeLaw, breaks: Array, coefs: Array, vmax: Array, amax: A
 
 def plan_law(breaks: Array, coefs: Array, stops: Array, vmax: Array, amax: Array,
              jmax: Array, params: MSRSParams, w0: Array | float = 0.0, *,
-             mode: str = "improved", rounds: int = 0, samples: int = 17,
+             mode: str = "improved", rounds: int = 1, samples: int = 17,
              verify: bool = False) -> tuple[TimeLaw, PlanInfo]:
     """MSRS time law of one path.
 

@@ -29,17 +29,17 @@ def gen_path(seed: int, n: int = 8, d: int = 6) -> np.ndarray:
 def main() -> int:
     path = cubic_spline(gen_path(SEED))
     steps = [("original MSRS (zero acceleration at every spline end)", "original", 0),
-             ("improved, after round 1", "improved", 1),
-             ("improved, after round 2", "improved", 2)]
+             ("improved: chunk merge only (rounds=0)", "improved", 0),
+             ("improved: + 1 greedy merge round (rounds=1, default)", "improved", 1)]
     fig, (ax_v, ax_a) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for (label, mode, rounds), style in zip(steps, ["-", "--", "-"], strict=True):
-        tr = msrs.plan(path, V6, A6, J6, mode=mode, rounds=max(rounds, 1))
+        tr = msrs.plan(path, V6, A6, J6, mode=mode, rounds=rounds)
         t = np.linspace(0.0, tr.duration, 4000)
         lam, ld, ldd, _ = tr.lam(t)
-        lw = 2.2 if rounds == 2 else 1.2
+        lw = 2.2 if (mode, rounds) == ("improved", 1) else 1.2
         ax_v.plot(lam, ld, style, lw=lw, label=f"{label}: T = {tr.duration:.3f} s")
         ax_a.plot(lam, ldd, style, lw=lw)
-        if rounds == 0:
+        if mode == "original":
             nodes = np.array([s.lam0 for s in tr.splines] + [tr.splines[-1].lam1])
             for x in nodes:
                 ax_v.axvline(x, color="0.85", lw=0.5, zorder=0)
