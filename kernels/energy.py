@@ -323,31 +323,33 @@ def force_inputs(
     )
 
 
-FORCE_TILE = 32
-"""Problems per tile of the folded force solve (``kforce.solve_relaxed``'s ``tile``; see
-:func:`_folded_solver`)."""
+FORCE_TILE = 16
+"""Problems per vectorised tile of the folded force solve (see :func:`_folded_solver`)."""
 
 
 @functools.cache
 def _folded_solver(iters: int, cone: str, planar: bool, warm: bool) -> Any:
     """``kforce.solve_relaxed`` for one static configuration, with a vmap rule that
-    folds the problems of all vmapped calls into one batch solved in tiles.
+    re-tiles the problems of all vmapped calls.
 
     The solver vectorises along its (flattened) batch axis. Under a plain vmap over
-    chains that axis is the phases of one chain, too few to fill the SIMD lanes, and a
-    single wide batch of every problem is slower again (its intermediates leave the
-    cache). The rule stacks all problems and solves them with ``tile`` =
-    :data:`FORCE_TILE` (tiles one after another under ``lax.map``): the same arithmetic
-    per problem, at the best layout for any phase count. Not differentiable in reverse
-    mode: gradients use the solver directly.
+    chains that axis is the phases of one chain, fast only when their count fills the
+    SIMD lanes (16 float32 on AVX-512), and a single flat batch of every problem is
+    slower again (its intermediates leave the cache). The rule stacks all problems and
+    solves them as a vmap over tiles of :data:`FORCE_TILE` problems (padded by repeating
+    the last one): the same arithmetic per problem, at the best layout for any phase
+    count. The tiles stay one vmapped batch, which XLA spreads over the cores; the
+    solver's own ``tile`` (tiles one after another under ``lax.map``) costs less CPU per
+    problem but runs on one core: 1.55x slower in wall time at 1024 chains on 2 cores
+    (box_3f_rotate, 6.7k vs 10.4k chain-steps/s, measured side by side). Not
+    differentiable in reverse mode: gradients use the solver directly.
     """
 
-    def solve(tile, points, normals, mu, wrench, com, f_min, slip, active, params, init):
+    def raw(points, normals, mu, wrench, com, f_min, slip, active, params, init):
         return kforce.solve_relaxed(points, normals, mu, wrench, com, f_min, slip, active,
                                     params, iters=iters, cone=cone, planar=planar,
-                                    init=init if warm else None, tile=tile)
+                                    init=init if warm else None)
 
-    raw = functools.partial(solve, 0)
     f = jax.custom_batching.custom_vmap(raw)
 
     @f.def_vmap
@@ -360,18 +362,24 @@ def _folded_solver(iters: int, cone: str, planar: bool, warm: bool) -> Any:
             out = jax.vmap(raw)(*args)
             return out, jax.tree.map(lambda _: True, out)
         params = jax.tree.map(lambda a: a[0], args[8])
+        probs = (*args[:8], *args[9])
         lead = args[0].shape[:-2]  # (axis_size, ...phases)
         P = math.prod(lead)
+        tiles = -(-P // FORCE_TILE)
+        pad = tiles * FORCE_TILE - P
 
-        def flat(a, rank):
+        def tile(a, rank):
             tail = a.shape[a.ndim - rank:]
-            return jnp.broadcast_to(a, lead + tail).reshape(P, *tail)
+            a = jnp.broadcast_to(a, lead + tail).reshape(P, *tail)
+            if pad:
+                a = jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)])
+            return a.reshape(tiles, FORCE_TILE, *a.shape[1:])
 
-        ranks = (2, 2, 1, 1, 1, 1, 2, 1)
-        probs = [flat(a, r) for a, r in zip(args[:8], ranks, strict=True)]
-        init = tuple(flat(a, 2) for a in args[9])
-        out = solve(FORCE_TILE, *probs, params, init)
-        out = jax.tree.map(lambda a: a.reshape(*lead, *a.shape[1:]), out)
+        ranks = (2, 2, 1, 1, 1, 1, 2, 1) + (2,) * len(args[9])
+        t = [tile(a, r) for a, r in zip(probs, ranks, strict=True)]
+        out = jax.vmap(lambda *a: raw(*a[:8], params, tuple(a[8:])))(*t)
+        out = jax.tree.map(lambda a: a.reshape(tiles * FORCE_TILE, *a.shape[2:])[:P]
+                           .reshape(*lead, *a.shape[2:]), out)
         return out, jax.tree.map(lambda _: True, out)
 
     return f
