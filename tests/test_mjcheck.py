@@ -100,17 +100,22 @@ def test_user_errors(runs, tmp_path):
         check_config(backend="gpu")
 
 
+def _both_backends(run_dir, randomise: int) -> list[tuple]:
+    """(verdict, position errors, angle errors) of C MuJoCo, then MJX, on one run."""
+    out = []
+    for be in ("mujoco", "mjx"):
+        cfg = check_config(backend=be, randomise=randomise)
+        pb = build_problem(run_dir, cfg)
+        v, poses, _ = check_problem(pb, cfg)
+        out.append((v, *errors(pb, poses)))
+    return out
+
+
 @pytest.mark.slow
 def test_mjx_agrees_with_mujoco(runs):
     """Same verdicts on the test set; pose-error traces close (nominal and controls)."""
     for name in ("box", "no_force", "no_friction", "off"):
-        out = {}
-        for be in ("mujoco", "mjx"):
-            cfg = check_config(backend=be, randomise=1)
-            pb = build_problem(runs[name], cfg)
-            v, poses, _ = check_problem(pb, cfg)
-            out[be] = (v, *errors(pb, poses))
-        (vc, pc, ac), (vm, pm, am) = out["mujoco"], out["mjx"]
+        (vc, pc, ac), (vm, pm, am) = _both_backends(runs[name], randomise=1)
         assert vc["pass"] == vm["pass"], name
         assert [w["pass"] for w in vc["worlds"]] == [w["pass"] for w in vm["worlds"]]
         if name == "box":
@@ -221,13 +226,7 @@ def test_2d_mjx_agrees_with_mujoco(runs2d):
     """Same verdicts; pose-error traces within 1.5 mm / 1 deg (measured: 0.88 mm, 0.54 deg;
     MJX's sphere-box collider and solver differ from C MuJoCo's in detail)."""
     for name in ("turn", "no_friction"):
-        out = {}
-        for be in ("mujoco", "mjx"):
-            cfg = check_config(backend=be, randomise=0)
-            pb = build_problem(runs2d[name], cfg)
-            v, poses, _ = check_problem(pb, cfg)
-            out[be] = (v, *errors(pb, poses))
-        (vc, pc, ac), (vm, pm, am) = out["mujoco"], out["mjx"]
+        (vc, pc, ac), (vm, pm, am) = _both_backends(runs2d[name], randomise=0)
         assert [w["pass"] for w in vc["worlds"]] == [w["pass"] for w in vm["worlds"]], name
         if name == "turn":
             assert vc["pass"] and np.max(np.abs(pc - pm)) < 1.5e-3 and np.max(np.abs(ac - am)) < 1.0
