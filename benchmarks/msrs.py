@@ -343,7 +343,8 @@ def main(argv=None) -> int:
         f"- load average (1, 5, 15 min) at the start: {load0[0]:.1f}, {load0[1]:.1f}, "
         f"{load0[2]:.1f}; at the end: {__import__('os').getloadavg()[0]:.1f} "
         "(2 cores: timings above load ~1 are inflated; CPU-time rows are less affected)",
-        "- improved = chunk merge + 1 greedy round (rounds=1, the default of jaxdex.msrs.plan)", "",
+        "- improved = chunk merge (rounds=0, the default of jaxdex.msrs.plan; rounds=1 adds"
+        " a greedy merge round: +0.1 % gain at ~2x the time, see msrs.ab.md)", "",
     ]
     val = {(r["metric"], r["case"]): r["value"] for r in rows}
     nb = n_batch

@@ -83,7 +83,7 @@ class Trajectory:
     splines: list[Spline]
     time_original: float
     switch_time: float | None = None
-    rounds: int = 1
+    rounds: int = 0
     meta: dict = field(default_factory=dict)
 
     @cached_property
@@ -293,7 +293,7 @@ def as_path(path: PathSpec | PPath | Mapping, sub: int | None = None) -> PPath:
 
 
 def plan(path: PathSpec | PPath | Mapping, vmax: Any, amax: Any, jmax: Any, *,
-         mode: str = "improved", rounds: int = 1, sub: int | None = None,
+         mode: str = "improved", rounds: int = 0, sub: int | None = None,
          params: K.MSRSParams | None = None) -> Trajectory:
     """MSRS trajectory along path with per-joint limits (d,) each; rest to rest."""
     _check_mode(mode)
@@ -304,7 +304,7 @@ def plan(path: PathSpec | PPath | Mapping, vmax: Any, amax: Any, jmax: Any, *,
 
 
 def plan_batch(paths: Sequence[PPath], vmax: Any, amax: Any, jmax: Any, *,
-               mode: str = "improved", rounds: int = 1,
+               mode: str = "improved", rounds: int = 0,
                params: K.MSRSParams | None = None, verify: bool = False
                ) -> tuple[np.ndarray, K.TimeLaw, K.PlanInfo]:
     """Batched MSRS over B paths with the same number of joints.

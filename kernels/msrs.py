@@ -761,7 +761,7 @@ def verify_ratio(law: TimeLaw, breaks: Array, coefs: Array, vmax: Array, amax: A
 
 def plan_law(breaks: Array, coefs: Array, stops: Array, vmax: Array, amax: Array,
              jmax: Array, params: MSRSParams, w0: Array | float = 0.0, *,
-             mode: str = "improved", rounds: int = 1, samples: int = 17,
+             mode: str = "improved", rounds: int = 0, samples: int = 17,
              verify: bool = False) -> tuple[TimeLaw, PlanInfo]:
     """MSRS time law of one path.
 
