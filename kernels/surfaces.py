@@ -363,7 +363,9 @@ def _chart_rectangle(params, face, s):
     return jnp.dot(jnp.abs(n), h) * n + s[0] * t
 
 
-def _chart_rounded_rectangle(params, face, s):
+def _rounded_rectangle_segment(params, s):
+    """Segment index (0..8, counter-clockwise from (hx, 0); odd = corner arc) and the
+    arc length into it of the rounded rectangle's chart point s (1,)."""
     hx, hy, rc = params[0], params[1], params[2]
     ex, ey = hx - rc, hy - rc  # half lengths of the straight parts
     q = 0.5 * jnp.pi * rc  # quarter-arc length
@@ -384,7 +386,13 @@ def _chart_rounded_rectangle(params, face, s):
         ]
     )
     seg = jnp.sum(t >= b[1:]).astype(jnp.int32)
-    lt = t - b[seg]
+    return seg, t - b[seg]
+
+
+def _chart_rounded_rectangle(params, face, s):
+    hx, hy, rc = params[0], params[1], params[2]
+    ex, ey = hx - rc, hy - rc
+    seg, lt = _rounded_rectangle_segment(params, s)
     safe_rc = jnp.where(rc > 0, rc, 1.0)
 
     def arc(cx, cy, a0):
@@ -500,14 +508,9 @@ def geometry(surf: Surface, face, uv: jax.Array) -> Geometry:
 
 def _rounded_rectangle_kappa(params, s):
     """Curvature of the rounded rectangle's arc-length chart at s (1,): 1/rc on the
-    corner arcs, 0 on the straight sides (segments as :func:`_chart_rounded_rectangle`)."""
-    hx, hy, rc = params[0], params[1], params[2]
-    ex, ey = hx - rc, hy - rc
-    q = 0.5 * jnp.pi * rc
-    t = jnp.mod(s[0], 4.0 * (ex + ey + q))
-    b = jnp.stack([ey, ey + q, ey + q + 2 * ex, ey + 2 * q + 2 * ex, 3 * ey + 2 * q + 2 * ex,
-                   3 * ey + 3 * q + 2 * ex, 3 * ey + 3 * q + 4 * ex, 3 * ey + 4 * q + 4 * ex])
-    seg = jnp.sum(t >= b).astype(jnp.int32)
+    corner arcs, 0 on the straight sides."""
+    rc = params[2]
+    seg, _ = _rounded_rectangle_segment(params, s)
     return jnp.where((seg % 2 == 1) & (rc > 0), 1.0 / jnp.where(rc > 0, rc, 1.0), 0.0)
 
 
