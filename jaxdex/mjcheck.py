@@ -163,7 +163,7 @@ def _vs(v: Any) -> str:
     return " ".join(f"{float(x):.9g}" for x in np.asarray(v, float).reshape(-1))
 
 
-def _slab(scene: Scene, radii: np.ndarray) -> float:
+def _slab(radii: np.ndarray) -> float:
     """Half thickness (m) along z of the 2D object and box obstacles in the MJCF model."""
     return 2.0 * float(np.max(radii)) if len(radii) else 0.02
 
@@ -172,7 +172,7 @@ def _planar_object(scene: Scene, radii: np.ndarray) -> tuple[str, dict]:
     """3D MuJoCo primitive (type, size dict) of a 2D object: rectangle -> box, disk ->
     cylinder along z, both ``_slab`` thick (tips are spheres at z = 0, so every contact
     lies in the plane z = 0 with an in-plane normal)."""
-    obj, hz = scene.object, _slab(scene, radii)
+    obj, hz = scene.object, _slab(radii)
     if obj.shape == "rectangle":
         h = np.asarray(obj.size["half_extents"], float)
         return "box", {"half_extents": [float(h[0]), float(h[1]), hz]}
@@ -197,7 +197,7 @@ def build_xml(scene: Scene, radii: np.ndarray, mus: np.ndarray, start: np.ndarra
     dt = cfg.timestep
     shape, size = _planar_object(scene, radii) if planar else (obj.shape, obj.size)
     inert = _inertia(shape, size, obj.mass)
-    hz = _slab(scene, radii)
+    hz = _slab(radii)
     lines = [
         '<mujoco model="jaxdex_check">',
         f'  <option timestep="{dt}" gravity="{_vs(scene.gravity)}" cone="elliptic" '
@@ -437,12 +437,6 @@ def _model(xml: str) -> Any:
     return mujoco.MjModel.from_xml_string(xml)
 
 
-def _model_of(pb: Problem) -> Any:
-    """Compiled model of pb (2D: bodies at the origin, qpos0 = 0, so a slide / hinge qpos
-    is the absolute x, y, yaw; the initial state ``pb.qinit`` is set in the data)."""
-    return _model(pb.xml)
-
-
 def _free_state(xp, qpos, qvel, k: int, planar: bool):
     """(qpos (7 + 7 k,), qvel (6 + 6 k,)) in the free-joint layout (object, then tips: pos,
     quat; lin. vel, ang. vel) of a state; 2D planar-joint states (x, y, yaw per body) are
@@ -486,7 +480,7 @@ def run_mujoco(pb: Problem) -> tuple[np.ndarray, np.ndarray]:
     object contacts within contact_dist (B, S + 1) (index 0 = start)."""
     import mujoco
 
-    m = _model_of(pb)
+    m = _model(pb.xml)
     ob, tips, fric, og = _ids(m, pb.k)
     B = len(pb.mass_scale)
     S = len(pb.centre)
@@ -505,14 +499,15 @@ def run_mujoco(pb: Problem) -> tuple[np.ndarray, np.ndarray]:
         if pb.qinit is not None:
             d.qpos[:] = pb.qinit
         mujoco.mj_forward(m, d)
-        poses[b, 0] = _free_state(np, d.qpos, d.qvel, pb.k, pb.planar)[0][:7]
+        qp, qv = _free_state(np, d.qpos, d.qvel, pb.k, pb.planar)
+        poses[b, 0] = qp[:7]
         ncon[b, 0] = _count_c(d, og, pb.contact_dist)
         for s in range(S):
-            qp, qv = _free_state(np, d.qpos, d.qvel, pb.k, pb.planar)
             d.xfrc_applied[tips] = _wrench(np, qp, qv, pb.centre[s], pb.gain[s],
                                            pb.force[s], pb.tip_quat[s], pb.vel[s], mg, pb)
             mujoco.mj_step(m, d)
-            poses[b, s + 1] = _free_state(np, d.qpos, d.qvel, pb.k, pb.planar)[0][:7]
+            qp, qv = _free_state(np, d.qpos, d.qvel, pb.k, pb.planar)
+            poses[b, s + 1] = qp[:7]
             ncon[b, s + 1] = _count_c(d, og, pb.contact_dist)
     return poses, ncon
 
@@ -586,7 +581,7 @@ def run_mjx(pb: Problem, chunk: int = 100) -> tuple[np.ndarray, np.ndarray]:
 
     mjx = _import_mjx()
 
-    m = _model_of(pb)
+    m = _model(pb.xml)
     ob, tips, fric, og = _ids(m, pb.k)
     B = len(pb.mass_scale)
     S = len(pb.centre)
