@@ -346,8 +346,10 @@ def solve_relaxed(
     ``tile`` (static): 0 solves the flattened batch B as one wide vectorised problem; a
     positive value pads B to a multiple of ``tile`` (repeating the last problem, results
     dropped) and solves the (B/tile, tile) tiles one after another under ``lax.map``, so
-    each tile's working set stays in cache (same arithmetic per problem; measured in
-    benchmarks/results/force.md). Batches of at most ``tile`` problems run unpadded.
+    each tile's working set stays in cache (same arithmetic per problem; less CPU per
+    problem in benchmarks/results/force.md, but the tiles run on one core: the planner
+    keeps one vmapped batch of tiles, see energy._folded_solver). Batches of at most
+    ``tile`` problems run unpadded.
     Call under jit (e.g. ``jax.jit(solve_relaxed, static_argnames=("iters", ...))``).
     """
     if tile < 0:
