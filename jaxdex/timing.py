@@ -8,8 +8,16 @@ angle (1)]`` (L = the object's bounding radius, so the rotation column is in met
 all agents and the object share one lambda and stay synchronised; the polyline has no
 blending, so the motion stops at every phase and passes through every phase's planned
 tip centres and object pose exactly. Between two phases the object position is a lerp
-and the orientation a slerp with the same fraction of the segment (as the planner moves
-the object); tip centres move on straight lines between their phase-end centres.
+and the orientation a slerp with the same fraction s of the segment (as the planner moves
+the object). A tip in contact at both ends of a segment moves in the OBJECT frame: its
+object-frame centre is lerped with the same s, put back on the offset surface (signed
+distance = tip radius, ``jaxdex.kernels.shapes.implicit``; the ends keep their planned
+centres exactly) and carried by the interpolated pose, so the tip rolls or slides on the
+object and never cuts into it (a straight world line between two centres on a rotating
+object's offset surface does: 0.35 mm deep on the sphere_3f_roll plans). The MSRS
+columns stay the world centres (the time law is that of the chords). Other tips (out of
+contact at an end, or an object shape the shape queries do not know) move on straight
+world lines between their phase-end centres.
 
 Quasi-static default limits (``DEFAULT_LIMITS``): every column v <= 0.03 m/s,
 a <= 0.3 m/s^2 (3 % of g, so inertial forces stay small next to gravity and the grip),
@@ -40,6 +48,7 @@ import numpy as np
 
 from jaxdex import msrs
 from jaxdex.errors import UserError, user_error
+from jaxdex.kernels import shapes
 from jaxdex.planjson import atomic_write_text
 
 
@@ -69,6 +78,14 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                      aw * bx + ax * bw + ay * bz - az * by,
                      aw * by - ax * bz + ay * bw + az * bx,
                      aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Vectors v (..., 3) rotated by unit quaternions q (..., 4) [w, x, y, z]."""
+    q = np.asarray(q, float)
+    v = np.asarray(v, float)
+    qv = np.concatenate([np.zeros(v.shape[:-1] + (1,)), v], axis=-1)
+    return quat_mul(quat_mul(q, qv), q * np.array([1.0, -1.0, -1.0, -1.0]))[..., 1:]
 
 
 def quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -107,7 +124,8 @@ def object_length(obj: Mapping) -> float:
 
 
 def plan_arrays(plan: Mapping, where: str = "plan.json") -> dict[str, Any]:
-    """names (k,), centres (P, k, 3), position (P, 3), quaternion (P, 4) from plan.json."""
+    """names (k,), centres (P, k, 3), position (P, 3), quaternion (P, 4), in_contact (P, k)
+    and radii (k,) from plan.json."""
     try:
         phases = plan["phases"]
         names = [str(a["name"]) for a in phases[0]["agents"]]
@@ -116,10 +134,14 @@ def plan_arrays(plan: Mapping, where: str = "plan.json") -> dict[str, Any]:
         cen = np.array([[[np.nan if v is None else v for v in (a["fingertip_center"]
                                                                 or [None] * 3)]
                          for a in ph["agents"]] for ph in phases], float)
+        inc = np.array([[bool(a.get("in_contact", False)) for a in ph["agents"]]
+                        for ph in phases])
+        radii = np.array([float(a.get("radius") or 0.0) for a in phases[0]["agents"]])
     except (KeyError, TypeError, IndexError, ValueError) as exc:
         raise user_error(where, "phases", type(exc).__name__,
                          "phases with object_pose and agents[].fingertip_center") from None
-    if pos.ndim != 2 or pos.shape[1] != 3 or quat.shape != (len(pos), 4) or cen.ndim != 3:
+    if (pos.ndim != 2 or pos.shape[1] != 3 or quat.shape != (len(pos), 4) or cen.ndim != 3
+            or inc.shape != cen.shape[:2]):
         raise user_error(where, "phases", f"{len(phases)} phases", "consistent 3D phases")
     if not np.all(np.isfinite(pos)) or not np.all(np.isfinite(quat)):
         raise user_error(where, "phases[].object_pose", "non-finite", "finite poses")
@@ -136,7 +158,30 @@ def plan_arrays(plan: Mapping, where: str = "plan.json") -> dict[str, Any]:
         idx = np.maximum.accumulate(idx)
         idx[: np.argmax(ok)] = np.argmax(ok)
         cen[:, i] = c[idx]
-    return {"names": names, "centres": cen, "position": pos, "quaternion": quat}
+    return {"names": names, "centres": cen, "position": pos, "quaternion": quat,
+            "in_contact": inc, "radii": radii}
+
+
+# ----------------------------------------------------------------------------- offset surface
+
+
+def _shape_of(obj: Mapping) -> str | None:
+    """The object's shape if the shape queries know it and its size keys are there."""
+    shape = obj.get("shape")
+    if shape not in shapes.SIZE_KEYS or any(k not in obj for k in shapes.SIZE_KEYS[shape][0]):
+        return None
+    return str(shape)
+
+
+def onto_offset(obj: Mapping, cb: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Body-frame points cb (N, 3) moved along the object's normal to signed distance dist
+    (N,) (a few Newton steps on ``shapes.implicit``; exact in one for sphere, box, cylinder
+    outside the body)."""
+    shape = _shape_of(obj)
+    for _ in range(3):
+        d = shapes.implicit(shape, obj, cb) - dist
+        cb = cb - d[:, None] * shapes.normal(shape, obj, cb)
+    return cb
 
 
 # ----------------------------------------------------------------------------- timing
@@ -149,7 +194,10 @@ class TimedPlan:
     traj: the msrs Trajectory of the stacked polyline (None when nothing moves);
     corners (U, d) distinct corner points, corner_lam (U,), corner_phase (U,) the last plan
     phase at each corner; phase_times (P,) when each plan phase is reached (lead included);
-    duration = lead + MSRS duration + hold.
+    duration = lead + MSRS duration + hold. Object-frame tip motion: body (U, k, 3)
+    object-frame centres and dist (U, k) their signed distances to the object at the
+    corners, on_surface (max(U - 1, 0), k) tips in contact at both ends of a segment,
+    obj the plan.json object (shape and size keys).
     """
 
     names: list[str]
@@ -162,6 +210,10 @@ class TimedPlan:
     phase_times: np.ndarray
     limits: TimingLimits
     motion_time: float
+    body: np.ndarray
+    dist: np.ndarray
+    on_surface: np.ndarray
+    obj: Mapping
 
     @property
     def duration(self) -> float:
@@ -189,8 +241,17 @@ class TimedPlan:
         else:
             quat = np.broadcast_to(self.quats[0], (len(t), 4)).copy()
             phase = np.full(len(t), float(self.corner_phase[0]))
-        return {"centres": np.asarray(q[:, : 3 * k]).reshape(-1, k, 3),
-                "position": np.asarray(q[:, 3 * k: 3 * k + 3]), "quaternion": quat,
+        cen = np.array(q[:, : 3 * k]).reshape(-1, k, 3)
+        pos = np.asarray(q[:, 3 * k: 3 * k + 3])
+        on = self.on_surface[u] if U > 1 else np.zeros((len(t), k), bool)
+        if on.any():  # tips in contact: lerp in the object frame, back on the offset surface
+            w = s[:, None, None]
+            cb = (1 - w) * self.body[u] + w * self.body[u + 1]
+            dist = (1 - w[..., 0]) * self.dist[u] + w[..., 0] * self.dist[u + 1]
+            cb = onto_offset(self.obj, cb[on], dist[on])
+            row = np.nonzero(on)[0]
+            cen[on] = pos[row] + quat_rotate(quat[row], cb)
+        return {"centres": cen, "position": pos, "quaternion": quat,
                 "phase": phase.astype(float)}
 
 
@@ -239,8 +300,18 @@ def time_plan(plan: Mapping, *, limits: TimingLimits | Mapping | None = None,
     ptimes = np.empty(P)
     for u, (a, b) in enumerate(zip(keep, last, strict=True)):
         ptimes[a: b + 1] = ctime[u] + lim.lead
+    obj = dict(plan.get("object") or {})
+    inv = quat[:, None] * np.array([1.0, -1.0, -1.0, -1.0])
+    body = quat_rotate(inv, cen - pos[:, None])  # (P, k, 3) object-frame centres
+    if _shape_of(obj) is None:
+        dist = np.zeros((P, k))
+        inc = np.zeros((P, k), bool)
+    else:
+        dist = shapes.implicit(_shape_of(obj), obj, body)
+        inc = arr["in_contact"] & (arr["radii"] > 0)
+    on = inc[last[:-1]] & inc[keep[1:]]
     return TimedPlan(arr["names"], traj, corners, clam, keep.astype(float), last.astype(float),
-                     quat[keep], ptimes, lim, motion)
+                     quat[keep], ptimes, lim, motion, body[keep], dist[keep], on, obj)
 
 
 def _times_at(traj: msrs.Trajectory, lam: np.ndarray) -> np.ndarray:
@@ -346,6 +417,7 @@ def read_trajectory_csv(path: str | os.PathLike) -> dict[str, Any]:
 
 
 __all__ = ["DEFAULT_LIMITS", "TimedPlan", "TimingLimits", "UserError", "object_length",
-           "plan_arrays", "quat_angle", "quat_mul", "read_trajectory_csv", "slerp",
+           "onto_offset", "plan_arrays", "quat_angle", "quat_mul", "quat_rotate",
+           "read_trajectory_csv", "slerp",
            "time_plan", "timing_summary", "trajectory_csv_text", "trajectory_header",
            "trajectory_table", "write_trajectory_csv"]

@@ -12,6 +12,7 @@ from jaxdex.errors import UserError
 from jaxdex.timing import (
     DEFAULT_LIMITS,
     quat_angle,
+    quat_rotate,
     read_trajectory_csv,
     slerp,
     time_plan,
@@ -86,7 +87,8 @@ def test_limits_and_synchronised(rot_plan, tmp_path):
     L = math.sqrt(3) * 0.03
     w = np.diff(np.interp(grid, t, ang)) / 0.001
     assert np.abs(w).max() <= lim.vmax / L * 1.01
-    # synchronised: agents and object cover the same fraction of each segment at once
+    # synchronised: agents (in the object frame: carried tips stay put on the body) and
+    # object cover the same fraction of each segment at once
     tp = time_plan(rot_plan)
     for j in range(3):
         tm = np.linspace(tp.phase_times[j], tp.phase_times[j + 1], 7)[1:-1]
@@ -94,13 +96,50 @@ def test_limits_and_synchronised(rot_plan, tmp_path):
         p0 = np.array(rot_plan["phases"][j]["object_pose"]["position"])
         p1 = np.array(rot_plan["phases"][j + 1]["object_pose"]["position"])
         frac_obj = (s["position"][:, 2] - p0[2]) / (p1[2] - p0[2])
+        inv = s["quaternion"] * [1.0, -1.0, -1.0, -1.0]
         for i in range(2):
-            c0 = np.array(rot_plan["phases"][j]["agents"][i]["fingertip_center"])
-            c1 = np.array(rot_plan["phases"][j + 1]["agents"][i]["fingertip_center"])
-            frac = (s["centres"][:, i] - c0) @ (c1 - c0) / np.dot(c1 - c0, c1 - c0)
-            np.testing.assert_allclose(frac, frac_obj, atol=1e-9)
+            body = quat_rotate(inv, s["centres"][:, i] - s["position"])
+            np.testing.assert_allclose(body, np.tile([[0.04, 0.0, 0.0], [-0.04, 0.0, 0.0]][i],
+                                                     (len(tm), 1)), atol=1e-12)
         frac_rot = quat_angle(s["quaternion"], _qz(10.0 * j)) / math.radians(10.0)
         np.testing.assert_allclose(frac_rot, frac_obj, atol=1e-7)
+
+
+def _rolled_sphere_plan(deg_per_phase=15.0, phases=5):
+    """sphere_3f_roll-like plan: a 3.5 cm sphere turns about x in place; three 1 cm tips
+    roll on it (their world centres walk along the offset sphere, R + r = 4.5 cm)."""
+    R, r = 0.035, 0.01
+    p = np.array([0.0, 0.0, 0.1])
+    quats, cen = [], []
+    for j in range(phases):
+        a = math.radians(deg_per_phase * j)
+        quats.append([math.cos(a / 2), math.sin(a / 2), 0.0, 0.0])
+        dirs = [[math.cos(b), math.sin(b) * math.cos(0.5 * a), -math.sin(b) * math.sin(0.5 * a)]
+                for b in np.radians([90.0, 210.0, 330.0])]
+        cen.append(p + (R + r) * np.array(dirs))
+    plan = _plan([p] * phases, quats, np.array(cen))
+    plan["object"] = {"shape": "sphere", "radius": R, "mass": 0.1}
+    return plan, p, R + r
+
+
+def test_rolling_tips_stay_on_the_offset_surface():
+    """Between phases a tip in contact moves in the object frame on the offset surface
+    (a straight world line between its phase centres cuts up to 0.1 mm into the sphere);
+    planned centres are still hit exactly; a tip out of contact moves on a line."""
+    plan, p, Rr = _rolled_sphere_plan()
+    plan["phases"][2]["agents"][2]["in_contact"] = False
+    tp = time_plan(plan)
+    t = np.linspace(tp.phase_times[0], tp.phase_times[-1], 401)
+    s = tp.sample(t)
+    d = np.linalg.norm(s["centres"] - p, axis=2)
+    np.testing.assert_allclose(d[:, :2], Rr, atol=1e-6)
+    seg = (s["phase"] > 1.0) & (s["phase"] < 3.0)  # agent 2 off contact at phase 2
+    np.testing.assert_allclose(d[~seg, 2], Rr, atol=1e-6)
+    assert d[seg, 2].min() < Rr - 1e-5  # chord: inside the offset sphere
+    hit = tp.sample(tp.phase_times)["centres"]
+    for j, ph in enumerate(plan["phases"]):
+        for i, a in enumerate(ph["agents"]):
+            np.testing.assert_allclose(hit[j, i], a["fingertip_center"], atol=1e-12)
 
 
 def test_straight_segment_near_jerk_limited_optimum():
