@@ -135,9 +135,9 @@ def ab(rev: str, out: Path, reps: int = 40) -> int:
     lims = [msrs.pad_limits(x, d) for x in (V6, A6, J6)]
     with jax.enable_x64(True):
         for case, (b, c, st), batch in (("20pt", one, False), ("batch200", many, True)):
-            for mode, r_new in (("original", 1), ("improved", 0), ("improved", 1)):
+            for mode, r_new in (("original", 0), ("improved", 0)):
                 fs = []
-                for mod, r in ((old, 1), (K, r_new)):
+                for mod, r in ((old, r_new), (K, r_new)):
                     prm = mod.MSRSParams(*(np.asarray(x) for x in mod.default_params()))
                     f = partial(mod.plan_law, mode=mode, rounds=r)
                     if batch:
@@ -162,9 +162,8 @@ def ab(rev: str, out: Path, reps: int = 40) -> int:
                 lines.append(f"| {case} | {mode} r{r_new} | {med[0]:.3f} | {med[1]:.3f} | "
                              f"{med[2]:.3f} | {med[3]:.3f} | {durs[0]:.4f} | {durs[1]:.4f} |")
                 print(lines[-1], flush=True)
-    lines += ["", f"- load average at the end: {os.getloadavg()[0]:.1f}; rev improved used "
-              "rounds=1 (its default), the working tree rN = rounds=N (0: chunk merge only, 1: "
-              "plus one greedy round, the default); durations are sums over the batch"]
+    lines += ["", f"- load average at the end: {os.getloadavg()[0]:.1f}; rN = rounds=N for "
+              "both (0: the default of plan()); durations are sums over the batch"]
     out.mkdir(parents=True, exist_ok=True)
     (out / "msrs.ab.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out / 'msrs.ab.md'}")
@@ -262,7 +261,7 @@ def main(argv=None) -> int:
     lims = [msrs.pad_limits(x, d) for x in (V6, A6, J6)]
     for m in msrs.MODES:
         with jax.enable_x64(True):
-            args_ = (b, c, st, *lims, msrs._params(None), np.float64(0.0), m, 1)
+            args_ = (b, c, st, *lims, msrs._params(None), np.float64(0.0), m, 0)
             t0 = time.perf_counter()
             jax.block_until_ready(msrs._plan_jit(*args_))
             row("compile_s", f"20pt_{m}", time.perf_counter() - t0, "s", 1,
@@ -287,7 +286,7 @@ def main(argv=None) -> int:
     blims = [msrs.pad_limits(np.broadcast_to(x, (n_batch, 6)), db) for x in (V6, A6, J6)]
     for m in msrs.MODES:
         with jax.enable_x64(True):
-            bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 1)
+            bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 0)
             t0 = time.perf_counter()
             jax.block_until_ready(msrs._plan_batch_jit(*bargs))
             row("compile_s", f"batch{n_batch}_{m}", time.perf_counter() - t0, "s")
@@ -298,7 +297,7 @@ def main(argv=None) -> int:
         row(f"batch{n_batch}_cpu_median", m, 1e3 * CPU["b"], "ms", max(3, reps // 5),
             "process_time (both cores)")
         with jax.enable_x64(True):
-            bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 1, True)
+            bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 0, True)
             jax.block_until_ready(msrs._plan_batch_jit(*bargs))
             med, mn = timeit(lambda a=bargs: jax.block_until_ready(msrs._plan_batch_jit(*a)),
                              max(3, reps // 5))
@@ -343,8 +342,9 @@ def main(argv=None) -> int:
         f"- load average (1, 5, 15 min) at the start: {load0[0]:.1f}, {load0[1]:.1f}, "
         f"{load0[2]:.1f}; at the end: {__import__('os').getloadavg()[0]:.1f} "
         "(2 cores: timings above load ~1 are inflated; CPU-time rows are less affected)",
-        "- improved = chunk merge (rounds=0, the default of jaxdex.msrs.plan; rounds=1 adds"
-        " a greedy merge round: +0.1 % gain at ~2x the time, see msrs.ab.md)", "",
+        "- improved = jaxdex.msrs.plan defaults (rounds=0): cells split in two, chunk passes"
+        " and chunk merge (kernels/msrs.py docstring); all kernel and batch timings use the"
+        " plan() defaults (before 2026-12-20 they used rounds=1)", "",
     ]
     val = {(r["metric"], r["case"]): r["value"] for r in rows}
     nb = n_batch

@@ -12,8 +12,9 @@ The limits rest on rigorous per-cell derivative bounds (no sampled repair step);
 
 Precision: the kernels run in float64 inside a local ``jax.enable_x64(True)`` context;
 the global flag is not touched. Padding (so that few shapes are compiled): paths are
-padded with zero-length cells at the end to a multiple of 16 cells (at least 32), and
-with zero joints (unit limits, no constraint) to the next power of two >= 8 joints;
+padded with zero-length cells at the end to a multiple of 16 cells (at least 32; at least
+16 for the tail that a re-plan plans), and with zero joints (unit limits, no constraint)
+to the next power of two >= 8 joints;
 ``plan_batch`` pads a list of paths (same number of joints) to one size and vmaps the
 kernel over them.
 
@@ -211,9 +212,9 @@ def _plan_jit(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode, rounds,
     return jnp.concatenate([jnp.ravel(x).astype(coefs.dtype) for x in (*law, *info)])
 
 
-def _unpack(flat: np.ndarray, cells: int) -> tuple[K.TimeLaw, K.PlanInfo]:
-    """Inverse of the packing of ``_plan_jit`` (numpy views)."""
-    N, G = 7 * cells, cells
+def _unpack(flat: np.ndarray, G: int) -> tuple[K.TimeLaw, K.PlanInfo]:
+    """Inverse of the packing of ``_plan_jit`` for G spline slots (numpy views)."""
+    N = 7 * G
     sizes = [N] * 5 + [1, G + 1, G + 1, G + 1, G, G] + [1] * 5
     out, i = [], 0
     for n in sizes:
@@ -245,15 +246,15 @@ def _params(params: K.MSRSParams | None) -> K.MSRSParams:
     return params if params is not None else _default_params()
 
 
-def _call(p: PPath, vmax, amax, jmax, w0, mode, rounds, params):
+def _call(p: PPath, vmax, amax, jmax, w0, mode, rounds, params, least: int = 32):
     d = joint_bucket(p.dof)
-    cells = bucket(p.pieces)
+    cells = bucket(p.pieces, least)
     breaks, coefs, stops = pad_path(p, cells, d)
     lims = [pad_limits(x, d) for x in (vmax, amax, jmax)]
     with jax.enable_x64(True):
         flat = _plan_jit(breaks, coefs, stops, *lims, _params(params), np.float64(w0),
                          mode, rounds)
-        return _unpack(np.asarray(flat), cells)
+        return _unpack(np.asarray(flat), K.slots(cells))
 
 
 def _splines(law: K.TimeLaw) -> list[Spline]:
@@ -408,7 +409,7 @@ def replan(traj: Trajectory, points: Any, t_s: float) -> Trajectory:
         rest = PPath(new.breaks[k:], new.coefs[k:], new.stops[k:], "polyline", new.points,
                      new.point_lambda, new.blend, new.sub)
         law, info = _call(rest, traj.vmax, traj.amax, traj.jmax, v_k, traj.mode, traj.rounds,
-                          None)
+                          None, least=16)
         if not bool(info.feasible) or abs(law.node_v[0] - v_k) > 1e-9 * max(1.0, v_k):
             continue
         tail = _trajectory(new, traj.vmax, traj.amax, traj.jmax, traj.mode, law, info,

@@ -3,7 +3,8 @@
 Minimum-time Spline-based Reduced State space (MSRS), thesis group 3: the joints follow a
 geometric path q(lambda) and the time law lambda(t) is a list of *splines*, each made of
 constant-jerk pieces. Notation: P cells (the pieces of the path polynomial, see
-jaxdex.paths.PPath), d joints, G = P group slots, N = 7 G time pieces.
+jaxdex.paths.PPath), d joints, G = REFINE P spline slots
+(``slots``), N = 7 G time pieces.
 
 Joint velocity qd = q' ld, qdd = q' ldd + q'' ld^2, qddd = q' lddd + 3 q'' ld ldd +
 q''' ld^3. On a set of cells with derivative bounds m1, m2, m3 (d,) of |q'|, |q''|,
@@ -38,15 +39,23 @@ Method (branch-free, fixed iteration counts, vmappable over paths of equal P):
    limits of the pass levels (limits at a lower speed need not have a larger jerk bound,
    so without this a spline could overshoot its cell). Every spline starts and ends with
    zero path acceleration.
-4. Improved MSRS (Vass). Per-cell limit tables at TABLE speeds (``speed_table``).
-   ``_chunk_merge``: chunks of 2..MERGE consecutive splines of a monotone-velocity run
-   become one spline whose path acceleration does not return to zero at the inner
-   nodes; its (A, J) is a trial from the tables, accepted only when every cell keeps its
-   own limits at the speeds it actually sees (closed-form position at which the
-   S-curve passes a speed, ``scurve_pos``). A dynamic programme picks the fastest split
-   into single cells and chunks, so improved is never slower than original. ``rounds``
-   (default 1) adds greedy merge rounds (``_merge_scan``: limits of the merged cells at the top
-   speed) with node speeds recomputed on the groups; the best plan is kept.
+4. Improved MSRS (Vass). The cells are split in REFINE equal parts (``refine``: tighter
+   cell bounds, so higher caps, at the price of more nodes, which only pays because the
+   splines below cross nodes with non-zero path acceleration). Per-cell limit tables at
+   TABLE speeds (``speed_table``). ``chunk_speeds``: node speed passes whose steps span
+   1..MERGE cells with one zero-to-zero acceleration S-curve, so the path acceleration
+   is non-zero at the nodes it crosses; its (A, J) is a trial from the tables (the
+   smallest of the chunk's cells at a level, ``_trials``), accepted when every cell
+   keeps its own limits at the speeds it actually sees (closed-form position at which
+   the S-curve passes a speed, ``scurve_pos``; ``_admits``). ``_chunk_merge``: on those
+   node speeds, a dynamic programme picks the fastest split into single cells (one
+   spline each) and chunks of 2..MERGE cells (one spline each, same trials and check).
+   ``rounds`` (default 0) adds greedy merge rounds (``_merge_scan``: limits of the
+   merged cells at the top speed) with node speeds recomputed on the groups. The result
+   is kept only when it fits and is faster than the original plan on the unsplit cells,
+   so improved is never slower than original (the thesis adjusts the accelerations at
+   the nodes of monotone sections by trial and error; here the trials are the table
+   levels and the adjustment is the pass and the dynamic programme).
 
 Padding: paths of different sizes are batched by appending zero-length cells (breaks
 repeated at the end, constant coefficients, stop flags True); they add empty splines.
@@ -55,10 +64,12 @@ Kernels follow the input dtype; MSRS is meant for float64.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 BIG = 1e9
@@ -508,81 +519,169 @@ def scurve_pos(v0: Array, v1: Array, A: Array, J: Array, U: Array) -> Array:
     return jnp.where(u <= dva, p1, jnp.where(u <= dv - dva, p2, p3))
 
 
-MERGE = 4  # improved MSRS: most cells merged into one spline (static)
-TRIALS = (0, 3, 7, 12)  # trial limit levels below a chunk's top level (static)
+MERGE = 4  # improved MSRS: most cells in one spline (static)
+TRIALS = (0, 1, 3, 5, 8, 12)  # trial levels: table levels below a chunk's top (static)
 
 
-def _chunk_merge(orig: _Plan, cl: CellLimits, tab: Limits, grid: Array, stops: Array,
-                 M: int = MERGE):
-    """Improved MSRS: merge chunks of consecutive monotone splines of the original plan.
+class Chunks(NamedTuple):
+    """The chunks of 1..M cells at each cell i (P,) (see ``_chunks``)."""
 
-    A chunk (cells f..i, 2 <= size <= M, node speeds rising, or falling, throughout) gets
-    one spline from w_f to w_{i+1}, accelerating (decelerating) at once and cruising at
-    its top speed, so the path acceleration no longer returns to zero at the nodes inside
-    it. Trial limits (A, J): for each table level k the smallest limits of the chunk's
-    cells at k. A trial is valid when every cell keeps its *own* limits at the speeds it
-    sees: the highest table speed at which the cell admits (A, J) must not be passed
-    before the cell ends (closed form ``scurve_pos``; decelerating chunks are checked
-    time-reversed). A dynamic programme (lax.scan) then splits the path into single
-    cells (original splines) and valid chunks with the least total time, so the result
-    is never slower than the original. Returns new-group flags (P,) and per group slot:
-    peak, limits, time, merged (bool).
-    """
-    P, K = cl.h.shape[0], grid.shape[0]
-    w, lam = orig.w, orig.lam
-    dw = w[1:] - w[:-1]
-    dirs = jnp.where(jnp.abs(dw) > 1e-9 * jnp.maximum(w[1:], w[:-1]), jnp.sign(dw), 0.0)
-    cont = (dirs[1:] == dirs[:-1]) & (dirs[1:] != 0) & ~stops[1:-1] & (cl.h[1:] > 0)
-    rid = jnp.cumsum(jnp.concatenate([jnp.ones((1,), bool), ~cont]))  # run of each cell
-    upc = dirs > 0
-    tA = jnp.where(upc[:, None], tab.Au, tab.Ad)  # (P, K) cell tables, run direction
-    tJ = jnp.where(upc[:, None], tab.Ju, tab.Jd)
+    A: Array  # (P, M, K) smallest cell limits of the chunk at each table level
+    J: Array
+    H: Array  # (P, M) length
+    Vm: Array  # (P, M) smallest cell cap
+    ok: Array  # (P, M) inside the path, no stop or empty cell inside
+    x: Array  # (P, M, M) distance from the slow end to the far side of cell j
+    cA: Array  # (P, M, K) tables of the cell at offset j from i
+    cJ: Array
+    cV: Array  # (P, M) its cap
+
+
+def _chunks(tab: Limits, cl: CellLimits, inner: Array, up: bool, ahead: bool,
+            M: int) -> Chunks:
+    """Tables of the chunks of 1..M cells that end at cell i (``ahead``: start at i).
+
+    tab (P, K) cell tables; inner (P,) bool: the node after cell i may be crossed with
+    non-zero path acceleration; up: accelerating (Au, Ju) or decelerating (Ad, Jd)
+    limits. x: the slow end is the node away from cell i, except for decelerating
+    chunks that end at i (slow end: node i+1)."""
+    tA, tJ = (tab.Au, tab.Ju) if up else (tab.Ad, tab.Jd)
+    P = tA.shape[0]
     ar = jnp.arange(P)
-    BIGT = jnp.asarray(BIG, cl.h.dtype)
-    Tm, topm, Am, Jm = [jnp.full((P,), BIGT)], [orig.pk.peak], [orig.pk.lim.Au], [
-        orig.pk.lim.Ju]
-    cA, cJ = tA, tJ
-    offs = jnp.asarray(TRIALS)  # (T,) trial levels below the chunk's top level
-    win = jnp.arange(max(TRIALS) + 1)  # (W,) table levels checked above a trial
-    for m in range(2, M + 1):
-        f = ar - (m - 1)
-        fc = jnp.maximum(f, 0)
-        ok_chunk = (f >= 0) & (rid[fc] == rid) & (dirs != 0)
-        cA, cJ = jnp.minimum(cA, tA[fc]), jnp.minimum(cJ, tJ[fc])  # (P, K)
-        ws, we = w[fc], w[ar + 1]
-        up = we >= ws
-        lo, top = jnp.minimum(ws, we), jnp.maximum(ws, we)
-        L0, L1 = lam[fc], lam[ar + 1]
-        md = L1 - L0
-        kt = jnp.clip(jnp.sum(grid[None, :] >= top[:, None], axis=1) - 1, 0, K - 1)  # (P,)
-        kk = jnp.minimum(kt[:, None] + offs, K - 1)  # (P, T) trial levels
-        tA_, tJ_ = jnp.take_along_axis(cA, kk, 1), jnp.take_along_axis(cJ, kk, 1)
-        ll = jnp.minimum(kt[:, None] + win, K - 1)  # (P, W) levels from the top level down
-        ok = jnp.broadcast_to(ok_chunk[:, None], kk.shape)
-        for j in range(m):
-            c = jnp.maximum(ar - j, 0)
-            cAl = jnp.take_along_axis(tA[c], ll, 1)[:, None, :]  # (P, 1, W)
-            cJl = jnp.take_along_axis(tJ[c], ll, 1)[:, None, :]
-            adm = (cAl >= tA_[:, :, None]) & (cJl >= tJ_[:, :, None]) & (
-                ll[:, None, :] <= kk[:, :, None])
-            umax = jnp.max(jnp.where(adm, grid[ll][:, None, :], 0.0), axis=-1)  # (P, T)
-            umax = jnp.minimum(umax, cl.V[c][:, None])
-            x = jnp.where(up, lam[c + 1] - L0, L1 - lam[c])[:, None]
-            pos = scurve_pos(lo[:, None], top[:, None], tA_, tJ_,
-                             jnp.minimum(umax, top[:, None]))
-            ok = ok & ((umax >= top[:, None]) | (pos >= x * (1 + 1e-12)))
-        dist = scurve_dist(lo[:, None], top[:, None], tA_, tJ_)
-        T = scurve_time((top - lo)[:, None], tA_, tJ_) + jnp.where(
-            top[:, None] > 0, (md[:, None] - dist) / jnp.where(top > 0, top, 1.0)[:, None],
-            BIG)
-        T = jnp.where(ok & (dist <= md[:, None]), T, BIG)
-        k = jnp.argmin(T, axis=1)[:, None]
-        Tm.append(jnp.take_along_axis(T, k, 1)[:, 0])
-        topm.append(top)
-        Am.append(jnp.take_along_axis(tA_, k, 1)[:, 0])
-        Jm.append(jnp.take_along_axis(tJ_, k, 1)[:, 0])
-    Tm = jnp.stack(Tm, axis=1).at[:, 0].set(orig.pk.time)  # (P, M): chunk of size m+1 ends at i
-    topm, Am, Jm = (jnp.stack(x, axis=1) for x in (topm, Am, Jm))
+    cs, A, J, H, Vm, ok = [ar], [tA], [tJ], [cl.h], [cl.V], [cl.h > 0]
+    for m in range(1, M):
+        c = ar + m if ahead else ar - m
+        cc = jnp.clip(c, 0, P - 1)
+        link = inner[cc - 1] if ahead else inner[cc]  # the node between c and the chunk
+        cs.append(cc)
+        A.append(jnp.minimum(A[-1], tA[cc]))
+        J.append(jnp.minimum(J[-1], tJ[cc]))
+        H.append(H[-1] + cl.h[cc])
+        Vm.append(jnp.minimum(Vm[-1], cl.V[cc]))
+        ok.append(ok[-1] & (c >= 0) & (c < P) & link & (cl.h[cc] > 0))
+    st = lambda xs: jnp.stack(xs, axis=1)  # noqa: E731
+    H = st(H)
+    Hz = jnp.concatenate([jnp.zeros((P, 1), H.dtype), H[:, :-1]], axis=1)  # (P, M)
+    x = H[:, :, None] - Hz[:, None, :] if (ahead or up) else jnp.broadcast_to(
+        H[:, None, :], (P, M, M))
+    cs = st(cs)
+    return Chunks(st(A), st(J), H, st(Vm), st(ok), x, tA[cs], tJ[cs], cl.V[cs])
+
+
+def level(grid: Array, u: Array) -> Array:
+    """Index of the smallest table speed >= u (...,) (0 above the grid's top)."""
+    return jnp.clip(jnp.sum(grid >= u[..., None], axis=-1) - 1, 0, grid.shape[0] - 1)
+
+
+def _trials(ch: Chunks, grid: Array, top: Array):
+    """Trial limits A, J (..., M, T) and levels k of chunks (..., M) with top speeds top
+    (..., M): the chunk tables at TRIALS levels below the level of top."""
+    K = grid.shape[0]
+    k = jnp.minimum(level(grid, top)[..., None] + jnp.asarray(TRIALS), K - 1)
+    return (jnp.take_along_axis(ch.A, k, -1), jnp.take_along_axis(ch.J, k, -1), k)
+
+
+def _admits(ch: Chunks, grid: Array, v0: Array, v1: Array, A: Array, J: Array,
+            k: Array) -> Array:
+    """The S-curves v0 -> v1 (..., M, T) with trial limits A, J at levels k keep every
+    cell's own limits (ch.cA, ch.cJ (..., M, Mj, K), ch.cV (..., M, Mj): the tables of
+    the cells of each chunk): each cell of the chunk is left before the speed passes
+    the highest table speed (<= its cap, at or above level k) at which it admits (A, J)
+    (masks, not gathers: XLA fuses them into one loop)."""
+    M = ch.cV.shape[-1]
+    ls = jnp.arange(grid.shape[0])
+    adm = ((ch.cA[..., :, None, :, :] >= A[..., None, None]) &
+           (ch.cJ[..., :, None, :, :] >= J[..., None, None]) &
+           (ls <= k[..., None, None]))  # (..., M, T, Mj, K)
+    umax = jnp.minimum(jnp.max(jnp.where(adm, grid, 0.0), axis=-1),
+                       ch.cV[..., :, None, :])  # (..., M, T, Mj)
+    inside = jnp.arange(M)[:, None] >= jnp.arange(M)[None, :]  # (M, Mj): j in chunk m
+    umax = jnp.where(inside[:, None, :], umax, BIG)
+    v0_, v1_, A_, J_ = (y[..., None] for y in (v0, v1, A, J))
+    pos = scurve_pos(v0_, v1_, A_, J_, jnp.minimum(umax, v1_))
+    return jnp.all((umax >= v1_) | (pos >= ch.x[..., None, :] * (1 + 1e-12)), axis=-1)
+
+
+def chunk_speeds(w: Array, up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array
+                 ) -> Array:
+    """Node speeds (P+1,) of passes whose steps may span 1..M cells with one S-curve
+    (zero path acceleration only at its ends, not at the nodes it crosses).
+
+    up: tables of the accelerating chunks ending at each cell, dn: of the decelerating
+    ones starting there (``_chunks``). Trial limits of a chunk: the smallest of its
+    cells at a table level at or below the largest speed it may reach. A step reaches
+    the best of min(grid_k, reach) (every cell admits level k up to grid_k) and the
+    uncapped reach when every cell keeps its own limits at the speeds it sees
+    (``_admits``). Starts from the original passes' speeds w (P+1,), so the result is
+    >= w node by node; the forward pass is capped by ncap, the backward one by it."""
+    M = up.H.shape[1]
+
+    def passes(ch, cap, start, base, reverse):
+        def step(hist, xs):  # hist[m]: speed at the far node of the chunk of m+1 cells
+            c, ci, bi = xs
+            c = c._replace(cA=jnp.broadcast_to(c.cA, (M,) + c.cA.shape),
+                           cJ=jnp.broadcast_to(c.cJ, (M,) + c.cJ.shape),
+                           cV=jnp.broadcast_to(c.cV, (M,) + c.cV.shape))
+            A, J, k = _trials(c, grid, jnp.minimum(ci, c.Vm))  # (M, T)
+            hs = jnp.broadcast_to(hist[:, None], A.shape)
+            v = jnp.minimum(reach(hs, c.H[:, None], A, J), c.Vm[:, None]) * (1 - 1e-9)
+            good = _admits(c, grid, hs, v, A, J, k)
+            v = jnp.where(good, v, jnp.minimum(v, grid[k]))
+            wn = jnp.minimum(ci, jnp.maximum(bi, jnp.max(jnp.where(c.ok[:, None], v, 0.0))))
+            return jnp.concatenate([wn[None], hist[:-1]]), wn
+
+        h0 = jnp.zeros((M,), w.dtype).at[0].set(start)
+        return jax.lax.scan(step, h0, (ch, cap, base), reverse=reverse, unroll=UNROLL)[1]
+
+    ws = jnp.minimum(w0, ncap[0])
+    wf = jnp.concatenate([ws[None], passes(up, ncap[1:], ws, w[1:], False)])
+    end = jnp.zeros((1,), w.dtype)
+    return jnp.concatenate([passes(dn, wf[:-1], end[0], w[:-1], True), end])
+
+
+def _chunk_merge(base: _Plan, up: Chunks, dn: Chunks, grid: Array):
+    """Improved MSRS: merge chunks of consecutive splines of a plan into one spline.
+
+    A chunk (cells f..i, 2 <= size <= M, no stop inside) gets one spline from w_f to
+    w_{i+1}, accelerating (decelerating) at once and cruising at its top speed, so the
+    path acceleration no longer returns to zero at the nodes inside it. Trial limits
+    (A, J): the smallest of the chunk's cells at a table level (``_trials``); valid when
+    every cell keeps its *own* limits at the speeds it sees (``_admits``; decelerating
+    chunks are checked time-reversed). A dynamic programme (lax.scan) then splits the
+    path into single cells (the plan's splines, time BIG where they do not fit) and
+    valid chunks with the least total time. up, dn: ``_chunks`` tables (accelerating
+    chunks ending at each cell, decelerating ones starting there). Returns new-group
+    flags (P,) and per group slot: peak, limits, time, merged (bool).
+    """
+    P, M = up.H.shape
+    w = base.w
+    ar = jnp.arange(P)
+    BIGT = jnp.asarray(BIG, w.dtype)
+    ms = jnp.arange(M)
+    f = jnp.maximum(ar[:, None] - ms, 0)  # (P, M) first cell of the chunk of m+1 cells
+    g = lambda a: a[f, ms]  # noqa: E731  the decelerating chunks ending at i
+    ws, we = w[f], jnp.broadcast_to(w[ar + 1][:, None], f.shape)
+    rise = we >= ws
+    lo, top = jnp.minimum(ws, we), jnp.maximum(ws, we)
+    sel = lambda a, b: jnp.where(  # noqa: E731
+        rise.reshape(rise.shape + (1,) * (a.ndim - 2)), a, b)
+    bc = lambda a: jnp.broadcast_to(a[:, None], (P, M) + a.shape[1:])  # noqa: E731
+    ch = Chunks(sel(up.A, g(dn.A)), sel(up.J, g(dn.J)), up.H, up.Vm, up.ok,
+                sel(up.x, g(dn.x)), sel(bc(up.cA), dn.cA[f]), sel(bc(up.cJ), dn.cJ[f]),
+                sel(bc(up.cV), dn.cV[f]))
+    A, J, k = _trials(ch, grid, top)  # (P, M, T)
+    lo_, top_ = (jnp.broadcast_to(y[..., None], A.shape) for y in (lo, top))
+    ok = _admits(ch, grid, lo_, top_, A, J, k)
+    dist = scurve_dist(lo_, top_, A, J)
+    md = up.H[..., None]
+    T = scurve_time(top_ - lo_, A, J) + jnp.where(
+        top_ > 0, (md - dist) / jnp.where(top_ > 0, top_, 1.0), BIG)
+    T = jnp.where(ok & (dist <= md) & up.ok[..., None], T, BIG)  # (P, M, T)
+    kb = jnp.argmin(T, axis=-1)[..., None]
+    take = lambda a: jnp.take_along_axis(a, kb, -1)[..., 0]  # noqa: E731
+    Tm = take(T).at[:, 0].set(base.pk.time)  # (P, M): chunk of size m+1 ends at i
+    topm = top.at[:, 0].set(base.pk.peak)
+    Am, Jm = take(A).at[:, 0].set(base.pk.lim.Au), take(J).at[:, 0].set(base.pk.lim.Ju)
 
     def dp(hist, Ti):  # hist[m] = best time up to the start of a chunk of size m+1
         tot = hist + Ti
@@ -639,20 +738,31 @@ def _plan_of(w: Array, cl: CellLimits, lam: Array, lims: tuple, cjc: Array,
     return _Plan(w, cl, lam, pk, jnp.sum(pk.time), jnp.all(pk.fits), tab)
 
 
-def _plans(breaks, cl: CellLimits, stops, w0, mode: str, rounds: int, lims: tuple,
-           params: MSRSParams):
+def _node_caps(cl: CellLimits, stops: Array, w0: Array, params: MSRSParams) -> Array:
+    """Node speed caps (P+1,): ``node`` * the smaller cap of the two cells, 0 at stops,
+    w0 at the start when w0 > 0."""
     V = cl.V
     ncap = params.node * jnp.minimum(jnp.concatenate([V[:1], V]), jnp.concatenate([V, V[-1:]]))
     ncap = jnp.where(stops, 0.0, ncap)
-    ncap = ncap.at[0].set(jnp.where(w0 > 0, w0, 0.0))
-    w, lev = _passes(cl, ncap, w0, lims, params.cjc)
-    if mode != "improved":
-        orig = _plan_of(w, cl, breaks, lims, params.cjc, Limits(*([jnp.zeros((0,))] * 4)),
-                        levels=lev)
-        return orig, orig
-    grid = speed_grid(V)
+    return ncap.at[0].set(jnp.where(w0 > 0, w0, 0.0))
+
+
+def _original(breaks, cl: CellLimits, stops, w0, lims: tuple, params: MSRSParams) -> _Plan:
+    """Original MSRS on cells cl."""
+    w, lev = _passes(cl, _node_caps(cl, stops, w0, params), w0, lims, params.cjc)
+    return _plan_of(w, cl, breaks, lims, params.cjc, Limits(*([jnp.zeros((0,))] * 4)),
+                    levels=lev)
+
+
+def _improved(breaks, cl: CellLimits, stops, w0, rounds: int, lims: tuple,
+              params: MSRSParams) -> _Plan:
+    """Improved MSRS on cells cl: the chunk merge (``_chunk_merge``) on the node speeds
+    of ``chunk_speeds``, then ``rounds`` greedy rounds; the fastest plan that fits (the
+    caller compares it with the original plan)."""
+    grid = speed_grid(cl.V)
     tab = speed_table(cl.B, grid, lims, params.cjc)  # (P, K)
-    orig = _plan_of(w, cl, breaks, lims, params.cjc, tab, levels=lev)
+    ncap = _node_caps(cl, stops, w0, params)
+    w, lev = _passes(cl, ncap, w0, lims, params.cjc)
     G = cl.h.shape[0]
     gridG = jnp.broadcast_to(grid, (G, grid.shape[0]))
 
@@ -668,20 +778,78 @@ def _plans(breaks, cl: CellLimits, stops, w0, mode: str, rounds: int, lims: tupl
                        (gridG, gtab))
         use_rep = rep.fits & (rep.time < keep.time)
         new = _select(use_rep, rep, keep)
-        best = _select(new.fits & (new.time < best.time), new, best)
+        best = _select(new.fits & ((new.time < best.time) | ~best.fits), new, best)
         return new, gcap, gstop, best
 
-    run, _, _ = _run_plan(orig, cl, tab, grid, breaks, ncap, stops)
-    state = (orig, ncap, stops, _select(run.fits & (run.time < orig.time), run, orig))
+    inner = jnp.concatenate([~stops[1:-1], jnp.zeros((1,), bool)])  # (P,): node i+1
+    up = _chunks(tab, cl, inner, True, False, MERGE)
+    dn = _chunks(tab, cl, inner, False, True, MERGE)
+    w2 = chunk_speeds(w, up, dn, grid, ncap, w0)
+    b2 = _plan_of(w2, cl, breaks, lims, params.cjc, tab, levels=lev)
+    b2 = b2._replace(pk=b2.pk._replace(time=jnp.where(b2.pk.fits, b2.pk.time, BIG)))
+    run = _run_plan(b2, cl, tab, grid, breaks, ncap, stops, up, dn)
+    state = (*run, run[0])
     for _ in range(rounds):  # unrolled: rounds is small and static
         state = one_round(state)
-    return orig, state[-1]
+    return state[-1]
+
+
+REFINE = 2  # improved MSRS plans on cells split in REFINE equal parts (static)
+
+
+def slots(cells: int) -> int:
+    """Spline slots G of the time law of a path of ``cells`` cells (both modes, so that
+    an improved plan that keeps the original one has the same duration to the bit)."""
+    return cells * REFINE
+
+
+def refine(breaks: Array, coefs: Array, stops: Array, r: int = REFINE):
+    """Every cell split in r equal cells: breaks (rP+1,), coefs (rP, 6, d), stops (rP+1,)
+    (the new inner nodes are stops only inside empty cells)."""
+    D = coefs.shape[-2]
+    h = breaks[1:] - breaks[:-1]
+    x0 = h[:, None] * (jnp.arange(r, dtype=h.dtype) / r)  # (P, r)
+    n, m = np.meshgrid(np.arange(D), np.arange(D), indexing="ij")
+    binom = np.where(n >= m, [[math.comb(a, b) if a >= b else 0 for b in range(D)]
+                              for a in range(D)], 0.0)
+    pw = x0[..., None, None] ** jnp.asarray(np.maximum(n - m, 0))  # (P, r, D, D)
+    S = jnp.asarray(binom, coefs.dtype) * pw  # c'_m = sum_n C(n, m) x0^(n-m) c_n
+    c = jnp.einsum("prnm,pnd->prmd", S, coefs).reshape((-1,) + coefs.shape[1:])
+    b = jnp.concatenate([(breaks[:-1, None] + x0).reshape(-1), breaks[-1:]])
+    inner = jnp.broadcast_to((h <= 0)[:, None], (h.shape[0], r - 1))
+    s = jnp.concatenate([stops[:-1, None], inner], axis=1).reshape(-1)
+    return b, c, jnp.concatenate([s, stops[-1:]])
+
+
+def _cells(breaks: Array, coefs: Array, lims: tuple, samples: int) -> CellLimits:
+    h, B = derivative_bounds(breaks, coefs, samples)
+    return CellLimits(jnp.where(h > 0, speed_cap(B, *lims), BIG), h, B)
+
+
+class _Spl(NamedTuple):
+    """What the time law needs of a plan: node speeds (G+1,), cell lengths (G,),
+    lambdas (G+1,), peaks."""
+
+    w: Array
+    h: Array
+    lam: Array
+    pk: Peaks
+
+
+def _spl(plan: _Plan, G: int) -> _Spl:
+    """The splines of a plan, padded with empty slots at the end to G slots."""
+    n = G - plan.cl.h.shape[0]
+    pad = lambda x, v: jnp.concatenate([x, jnp.full((n,), v, x.dtype)])  # noqa: E731
+    pk = plan.pk
+    return _Spl(pad(plan.w, 0.0), pad(plan.cl.h, 0.0), pad(plan.lam, plan.lam[-1]),
+                Peaks(pad(pk.peak, 0.0), Limits(*(pad(x, 1.0) for x in pk.lim)),
+                      pad(pk.time, 0.0), pad(pk.fits, True)))
 
 
 def _run_plan(orig: _Plan, cl: CellLimits, tab: Limits, grid: Array, breaks: Array,
-              ncap: Array, stops: Array):
-    """The original plan with the chunks of ``_chunk_merge`` merged into single splines."""
-    flags, gtop, gA, gJ, gT, merged = _chunk_merge(orig, cl, tab, grid, stops)
+              ncap: Array, stops: Array, up: Chunks, dn: Chunks):
+    """The plan with the chunks of ``_chunk_merge`` merged into single splines."""
+    flags, gtop, gA, gJ, gT, merged = _chunk_merge(orig, up, dn, grid)
     gw, gcl, gtab, glam, gcap, gstop = _group(flags, orig.w, cl, tab, breaks, ncap, stops)
     G = flags.shape[0]
     fid = jnp.cumsum(flags) - 1
@@ -696,10 +864,10 @@ def _run_plan(orig: _Plan, cl: CellLimits, tab: Limits, grid: Array, breaks: Arr
     return _Plan(gw, gcl, glam, pk, jnp.sum(pk.time), jnp.all(pk.fits), gtab), gcap, gstop
 
 
-def _law(plan: _Plan) -> TimeLaw:
-    w, cl, pk = plan.w, plan.cl, plan.pk
-    dur, jerk = spline_pieces(w[:-1], w[1:], pk.peak, pk.lim, cl.h)
-    dur = jnp.where(cl.h[:, None] > 0, dur, 0.0)
+def _law(plan: _Spl) -> TimeLaw:
+    w, h, pk = plan.w, plan.h, plan.pk
+    dur, jerk = spline_pieces(w[:-1], w[1:], pk.peak, pk.lim, h)
+    dur = jnp.where(h[:, None] > 0, dur, 0.0)
     lam0, v0, a0 = [], [], []
     lam, v, a = plan.lam[:-1], w[:-1], jnp.zeros_like(w[:-1])
     for k in range(7):
@@ -717,7 +885,7 @@ def _law(plan: _Plan) -> TimeLaw:
     node_t = jnp.concatenate([jnp.zeros((1,), d.dtype), jnp.cumsum(gt)])
     jerk = jnp.where(dur > 0, jerk, 0.0)
     return TimeLaw(t0, flat(lam0), flat(v0), flat(a0), jerk.reshape(-1), jnp.sum(d),
-                   node_t, plan.lam, w, pk.peak, cl.h > 0)
+                   node_t, plan.lam, w, pk.peak, h > 0)
 
 
 def law_state(law: TimeLaw, t: Array) -> tuple[Array, Array, Array, Array]:
@@ -774,11 +942,17 @@ def plan_law(breaks: Array, coefs: Array, stops: Array, vmax: Array, amax: Array
     dtype = coefs.dtype
     w0 = jnp.asarray(w0, dtype)
     lims = (vmax, amax, jmax)
-    h, B = derivative_bounds(breaks, coefs, samples)
-    cl = CellLimits(jnp.where(h > 0, speed_cap(B, *lims), BIG), h, B)
-    orig, best = _plans(breaks, cl, stops, w0, mode, rounds, lims, params)
+    orig = _original(breaks, _cells(breaks, coefs, lims, samples), stops, w0, lims, params)
+    G = slots(orig.cl.h.shape[0])
+    best, fits = _spl(orig, G), orig.fits
+    if mode == "improved":
+        rb, rc, rs = refine(breaks, coefs, stops)
+        imp = _improved(rb, _cells(rb, rc, lims, samples), rs, w0, rounds, lims, params)
+        use = imp.fits & (imp.time < orig.time)
+        best = _select(use, _spl(imp, G), best)
+        fits = jnp.where(use, imp.fits, orig.fits)
     law = _law(best)
     ratio = (verify_ratio(law, breaks, coefs, *lims) if verify
              else jnp.asarray(jnp.nan, dtype))
-    feasible = (best.w[0] >= w0 * (1 - 1e-9)) & best.fits
+    feasible = (best.w[0] >= w0 * (1 - 1e-9)) & fits
     return law, PlanInfo(orig.time, law.duration, ratio, feasible, jnp.zeros((), bool))

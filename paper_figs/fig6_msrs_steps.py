@@ -29,14 +29,15 @@ def gen_path(seed: int, n: int = 8, d: int = 6) -> np.ndarray:
 def main() -> int:
     path = cubic_spline(gen_path(SEED))
     steps = [("original MSRS (zero acceleration at every spline end)", "original", 0),
-             ("improved: chunk merge only (rounds=0)", "improved", 0),
-             ("improved: + 1 greedy merge round (rounds=1, default)", "improved", 1)]
+             ("improved: split cells, chunk passes and merge (rounds=0, default)", "improved",
+              0),
+             ("improved: + 1 greedy merge round (rounds=1)", "improved", 1)]
     fig, (ax_v, ax_a) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for (label, mode, rounds), style in zip(steps, ["-", "--", "-"], strict=True):
         tr = msrs.plan(path, V6, A6, J6, mode=mode, rounds=rounds)
         t = np.linspace(0.0, tr.duration, 4000)
         lam, ld, ldd, _ = tr.lam(t)
-        lw = 2.2 if (mode, rounds) == ("improved", 1) else 1.2
+        lw = 2.2 if (mode, rounds) == ("improved", 0) else 1.2
         ax_v.plot(lam, ld, style, lw=lw, label=f"{label}: T = {tr.duration:.3f} s")
         ax_a.plot(lam, ldd, style, lw=lw)
         if mode == "original":

@@ -85,8 +85,10 @@ def test_stopping_polyline_is_sum_of_segment_optima():
         assert traj.duration == pytest.approx(ref, rel=5e-3)
         assert traj.max_ratio <= 1.0 + 1e-9
         assert max(limit_ratios(traj)[-3:]) <= 1.001
-        # rests at every corner
-        lam, ld, ldd, _ = traj.lam(np.array([s.t1 for s in traj.splines]))
+        # rests at every corner (improved plans may also end splines between corners)
+        t = [s.t1 for s in traj.splines if np.isclose(s.lam1, traj.path.point_lambda).any()]
+        assert len(t) == len(p) - 1
+        lam, ld, ldd, _ = traj.lam(np.array(t))
         np.testing.assert_allclose(ld, 0.0, atol=1e-9)
 
 
@@ -219,7 +221,7 @@ def test_batch_equals_single_and_improved_not_slower():
     assert t_i[2] == pytest.approx(single.duration, rel=1e-12)
     orig = msrs.plan(paths[2], V6, A6, J6, mode="original")
     assert info.time_original[2] == pytest.approx(orig.duration, rel=1e-12)
-    assert law.t0.shape == (6, 7 * 32)
+    assert law.t0.shape == (6, 7 * K.slots(32))  # 32 cells, refined for improved plans
 
 
 def test_no_recompile_for_same_bucket():
@@ -264,7 +266,9 @@ def test_two_robots_share_lambda_and_stay_synchronised():
         frac.append(k + f)
     np.testing.assert_allclose(frac[0], frac[1], atol=1e-9)
     # and arrive at every corner together, at rest
-    tc_ = np.array([s.t1 for s in traj.splines])
+    tc_ = np.array([s.t1 for s in traj.splines
+                    if np.isclose(s.lam1, traj.path.point_lambda).any()])
+    assert len(tc_) == len(r1) - 1
     qc, qdc = traj.sample(tc_)[:2]
     np.testing.assert_allclose(qc[:, s1], r1[1:], atol=1e-9)
     np.testing.assert_allclose(qc[:, s2], r2[1:], atol=1e-9)
