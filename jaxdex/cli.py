@@ -14,6 +14,7 @@ import sys
 from collections.abc import Sequence
 
 from jaxdex.errors import UserError
+from jaxdex.jaxsetup import use_host_devices
 
 # command name -> module defining register(subparsers)
 COMMANDS: dict[str, str] = {
@@ -70,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    use_host_devices()  # one CPU device per core (before JAX starts): sharded chains
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

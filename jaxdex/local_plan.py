@@ -309,7 +309,7 @@ def plan(
     t0 = time.perf_counter()
     res = anneal.run(
         key, aprob, chains, n_steps=steps, chunk=min(chunk, steps), params=params, mode=mode,
-        callback=cb, replicas=replicas if mode == "tempering" else 1,
+        callback=cb, replicas=replicas if mode == "tempering" else 1, shard=True,
     )
     anneal_s = time.perf_counter() - t0
     t1 = time.perf_counter()

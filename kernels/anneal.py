@@ -75,6 +75,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh
+from jax.sharding import PartitionSpec as P
 from jax.tree_util import Partial
 from jaxdex.kernels import schedules as sch
 
@@ -82,6 +84,11 @@ Array = Any
 MODES = ("single", "chains", "tempering", "random", "greedy")
 QUANTILES = (0.0, 0.1, 0.5, 0.9, 1.0)
 _BIG = np.iinfo(np.int32).max
+SHARD_AXIS = "chains"
+CHAIN_BLOCK = 512
+"""On CPU, a step of more chains than this (a multiple of it) runs them in blocks of
+CHAIN_BLOCK one after another (``lax.map``), so each block's working set stays in cache:
+box_3f_rotate at 4096 chains on 2 devices, 74 vs 94 us CPU per chain-step."""
 
 
 class AnnealParams(NamedTuple):
@@ -360,23 +367,50 @@ def _swap(key, state, T, replicas, parity):
     return new, acc_lo, tried
 
 
-def _step(key, state, params, energy_fn, max_steps, t, n_symbols, mode, replicas, swap_every):
+def _local(x: Array, axis: str | None) -> Array:
+    """This device's rows of an array over all chains (leading axis; identity unsharded)."""
+    if axis is None:
+        return x
+    C = x.shape[0] // jax.lax.axis_size(axis)
+    return jax.lax.dynamic_slice_in_dim(x, jax.lax.axis_index(axis) * C, C)
+
+
+def _every(x: Array, axis: str | None) -> Array:
+    """All chains' values of a per-chain array (the inverse of :func:`_local`)."""
+    return x if axis is None else jax.lax.all_gather(x, axis, tiled=True)
+
+
+def _step(key, state, params, energy_fn, max_steps, t, n_symbols, mode, replicas, swap_every,
+          axis=None):
+    """One step of the C chains in ``state``; under ``shard_map`` over ``axis`` these are
+    one device's chains, and the random draws are those of the same chains unsharded."""
     C = state.energy.shape[0]
+    C_all = C if axis is None else C * jax.lax.axis_size(axis)
     dtype = state.energy.dtype
     kc, kswap, krow = jax.random.split(key, 3)
     row = jax.random.randint(krow, (), 0, state.V.shape[1], dtype=jnp.int32)
     if mode == "random":
         n, k = state.V.shape[1:]
-        draws = jax.random.randint(kc, (C, n, k), 0, n_symbols, dtype=jnp.int32)
+        draws = jax.random.randint(kc, (C_all, n, k), 0, n_symbols, dtype=jnp.int32)
     else:
-        draws = jax.random.bits(kc, (C, 3), jnp.uint32)
+        draws = jax.random.bits(kc, (C_all, 3), jnp.uint32)
+    draws = _local(draws, axis)
     T, T_base = _temperatures(state, params, mode, replicas, dtype)
     T_end = jnp.asarray(params.schedule.T_end, dtype)
-    new, acc, active, Ep = jax.vmap(
+    chains = jax.vmap(
         lambda dr, st, tt, tb: _chain_step(
             dr, row, st, tt, tb, T_end, max_steps, energy_fn, params, n_symbols, mode
         )
-    )(draws, state, T, T_base)
+    )
+    xs = (draws, state, T, T_base)
+    blk = CHAIN_BLOCK if jax.default_backend() == "cpu" else 0
+    if blk and C > blk and C % blk == 0:  # blocks of chains one after another (cache)
+        xs = jax.tree_util.tree_map(lambda a: a.reshape(C // blk, blk, *a.shape[1:]), xs)
+        out = jax.lax.map(lambda x: chains(*x), xs)
+        new, acc, active, Ep = jax.tree_util.tree_map(
+            lambda a: a.reshape(C, *a.shape[2:]), out)
+    else:
+        new, acc, active, Ep = chains(*xs)
     swap_acc = jnp.zeros((C,), bool)
     swap_tried = jnp.zeros((C,), bool)
     if mode == "tempering":
@@ -431,37 +465,59 @@ def step(
     )
 
 
-def _reduce(state, info, t):
-    E = jnp.sort(state.energy)
+def _reduce(state, info, t, axis=None):
+    """ChunkStats row of one step over all chains (gathered across ``axis`` if sharded)."""
+    E = jnp.sort(_every(state.energy, axis))
     C = E.shape[0]
     idx = jnp.asarray([round(q * (C - 1)) for q in QUANTILES])
-    n_active = jnp.sum(info.active)
-    rate = jnp.sum(info.accepted) / jnp.maximum(n_active, 1)
-    T_med = jnp.nanmedian(jnp.where(state.rung == 0, info.T, jnp.nan))
+    n_active = jnp.sum(_every(info.active, axis))
+    rate = jnp.sum(_every(info.accepted, axis)) / jnp.maximum(n_active, 1)
+    T_med = jnp.nanmedian(_every(jnp.where(state.rung == 0, info.T, jnp.nan), axis))
     return ChunkStats(
         step=t.astype(jnp.int32),
-        best=jnp.min(state.best_energy),
+        best=jnp.min(_every(state.best_energy, axis)),
         quantiles=E[idx],
         accept_rate=rate.astype(E.dtype),
         temperature=T_med,
         active=(n_active / C).astype(E.dtype),
-        swap_accepted=jnp.sum(info.swap_accepted).astype(jnp.int32),
-        swap_tried=jnp.sum(info.swap_tried).astype(jnp.int32),
+        swap_accepted=jnp.sum(_every(info.swap_accepted, axis)).astype(jnp.int32),
+        swap_tried=jnp.sum(_every(info.swap_tried, axis)).astype(jnp.int32),
     )
 
 
-@partial(jax.jit, static_argnames=(*_STEP_STATIC, "steps"))
-def _chunk_jit(key, state, params, energy_fn, max_steps, *, n_symbols, mode, replicas,
-               swap_every, steps):
+def _chunk(key, state, params, energy_fn, max_steps, *, n_symbols, mode, replicas,
+           swap_every, steps, axis=None):
     t0 = jnp.max(state.step)
+    if axis is not None:
+        t0 = jax.lax.pmax(t0, axis)
 
     def body(st, dt):
         t = t0 + dt
         st, info = _step(jax.random.fold_in(key, t), st, params, energy_fn, max_steps, t,
-                         n_symbols, mode, replicas, swap_every)
-        return st, _reduce(st, info, t)
+                         n_symbols, mode, replicas, swap_every, axis)
+        return st, _reduce(st, info, t, axis)
 
     return jax.lax.scan(body, state, jnp.arange(steps))
+
+
+@partial(jax.jit, static_argnames=(*_STEP_STATIC, "steps", "devices"))
+def _chunk_jit(key, state, params, energy_fn, max_steps, *, n_symbols, mode, replicas,
+               swap_every, steps, devices=1):
+    """``steps`` steps; ``devices`` > 1: ``shard_map`` over the first ``devices`` local
+    devices, each running its own chains (C / devices) as one single-device program;
+    only the step's per-chain statistics are gathered (same draws as unsharded)."""
+    kw = dict(n_symbols=n_symbols, mode=mode, replicas=replicas, swap_every=swap_every,
+              steps=steps)
+    if devices == 1:
+        return _chunk(key, state, params, energy_fn, max_steps, **kw)
+    mesh = Mesh(np.asarray(jax.local_devices()[:devices]), (SHARD_AXIS,))
+    per = P(SHARD_AXIS)
+    f = jax.shard_map(
+        partial(_chunk, **kw, axis=SHARD_AXIS), mesh=mesh,
+        in_specs=(P(), per, P(), P(), P() if jnp.ndim(max_steps) == 0 else per),
+        out_specs=(per, P()), check_vma=False,
+    )
+    return f(key, state, params, energy_fn, max_steps)
 
 
 def run_chunk(
@@ -476,16 +532,31 @@ def run_chunk(
     replicas: int = 1,
     swap_every: int = 10,
     max_steps: int | Array = _BIG,
+    devices: int = 1,
 ) -> tuple[ChainState, ChunkStats]:
     """``steps`` (static) steps via lax.scan; step t uses ``fold_in(key, t)``.
 
-    Returns the new state and ChunkStats with leading axis ``steps``.
+    ``devices`` (static): run the chains on that many local devices, C / devices each
+    (see :func:`shard_devices`). Returns the new state and ChunkStats with leading axis
+    ``steps``.
     """
     _check_mode(mode, state.energy.shape[0], replicas, n_symbols)
     return _chunk_jit(
         key, state, params, _as_partial(energy_fn), jnp.asarray(max_steps, jnp.int32),
         n_symbols=n_symbols, mode=mode, replicas=replicas, swap_every=swap_every, steps=steps,
+        devices=devices,
     )
+
+
+def shard_devices(n_chains: int, mode: str = "chains") -> int:
+    """How many local devices a sharded run uses: the most (<= the local count) that
+    divide ``n_chains``; 1 in tempering mode (its swaps pair chains across devices)."""
+    if mode == "tempering":
+        return 1
+    d = jax.local_device_count()
+    while d > 1 and n_chains % d:
+        d -= 1
+    return d
 
 
 _COMPILED: dict = {}
@@ -566,10 +637,12 @@ def run(
     ``n_steps``: total steps per chain (default: ``params.schedule.n_steps()``, the
     thesis T_end rule). Steps beyond n_steps in the last chunk are masked (no
     recompilation for a short last chunk). Stops early when all chains are inactive
-    or when ``callback(progress)`` returns True. ``shard=True`` puts the chain axis on
-    all local devices (``jaxdex.sharding``). ``catch_interrupt=True``: Ctrl-C between
-    or during chunks returns the result so far (``interrupted=True``; a chunk in flight
-    is discarded) instead of raising KeyboardInterrupt.
+    or when ``callback(progress)`` returns True. ``shard=True`` splits the chains over
+    the local devices (:func:`shard_devices`; each device runs its share as its own
+    program, ``shard_map``; tempering: GSPMD over ``jaxdex.sharding``).
+    ``catch_interrupt=True``: Ctrl-C between or during chunks returns the result so
+    far (``interrupted=True``; a chunk in flight is discarded) instead of raising
+    KeyboardInterrupt.
     """
     params = default_params() if params is None else params
     if n_steps is None:
@@ -582,12 +655,16 @@ def run(
     if state is None:
         state = init(k_init, fn, problem.n, problem.k, problem.n_symbols, n_chains, params,
                      aux0=problem.aux0, V0=V0, mode=mode, replicas=replicas)
-    if shard:
-        from jaxdex.sharding import shard_chains
-
-        state = shard_chains(state)
     static = dict(n_symbols=problem.n_symbols, mode=mode, replicas=replicas,
                   swap_every=swap_every, steps=chunk)
+    if shard:
+        from jaxdex.sharding import chain_mesh, shard_chains
+
+        static["devices"] = shard_devices(n_chains, mode)
+        mesh = chain_mesh(n_chains) if static["devices"] == 1 else None
+        if mesh is None:
+            mesh = Mesh(np.asarray(jax.local_devices()[: static["devices"]]), (SHARD_AXIS,))
+        state = shard_chains(state, mesh)
     max_steps = jnp.asarray(n_steps, jnp.int32)
     compiled, compile_s = _compiled_chunk(k_run, state, params, fn, max_steps, static)
     stats_all: list[ChunkStats] = []

@@ -60,6 +60,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 from jax.tree_util import Partial
 from jaxdex.kernels import force as kforce
 from jaxdex.kernels import montana, surfaces
@@ -325,6 +326,8 @@ def force_inputs(
 
 FORCE_TILE = 16
 """Problems per vectorised tile of the folded force solve (see :func:`_folded_solver`)."""
+FORCE_CHUNK = 32
+"""On CPU, tiles per step of the folded solve's ``lax.map`` (512 problems at a time)."""
 
 
 @functools.cache
@@ -338,11 +341,14 @@ def _folded_solver(iters: int, cone: str, planar: bool, warm: bool) -> Any:
     slower again (its intermediates leave the cache). The rule stacks all problems and
     solves them as a vmap over tiles of :data:`FORCE_TILE` problems (padded by repeating
     the last one): the same arithmetic per problem, at the best layout for any phase
-    count. The tiles stay one vmapped batch, which XLA spreads over the cores; the
-    solver's own ``tile`` (tiles one after another under ``lax.map``) costs less CPU per
-    problem but runs on one core: 1.55x slower in wall time at 1024 chains on 2 cores
-    (box_3f_rotate, 6.7k vs 10.4k chain-steps/s, measured side by side). Not
-    differentiable in reverse mode: gradients use the solver directly.
+    count. On CPU, when the tile count is a multiple of :data:`FORCE_CHUNK`, the tiles
+    run FORCE_CHUNK at a time under ``lax.map`` (512 problems whose intermediates stay in
+    cache; the solver's own ``tile``, 32 problems at a time, is dominated by per-kernel
+    overhead). That runs on one core, so the planner gets its parallelism from devices:
+    ``anneal.run(shard=True)`` on one CPU device per core (``jaxsetup.use_host_devices``).
+    box_3f_rotate, 1024 chains, 2 cores, side by side under load: 2 devices + chunks
+    19.4k chain-steps/s (83 us CPU per chain-step), 1 device + one vmapped batch 10.4k
+    (155 us). Not differentiable in reverse mode: gradients use the solver directly.
     """
 
     def raw(points, normals, mu, wrench, com, f_min, slip, active, params, init):
@@ -377,7 +383,14 @@ def _folded_solver(iters: int, cone: str, planar: bool, warm: bool) -> Any:
 
         ranks = (2, 2, 1, 1, 1, 1, 2, 1) + (2,) * len(args[9])
         t = [tile(a, r) for a, r in zip(probs, ranks, strict=True)]
-        out = jax.vmap(lambda *a: raw(*a[:8], params, tuple(a[8:])))(*t)
+        solve_tiles = jax.vmap(lambda *a: raw(*a[:8], params, tuple(a[8:])))
+        ch = FORCE_CHUNK if jax.default_backend() == "cpu" else 0
+        if ch and tiles > ch and tiles % ch == 0:
+            t = [a.reshape(tiles // ch, ch, *a.shape[1:]) for a in t]
+            out = lax.map(lambda xs: solve_tiles(*xs), t)
+            out = jax.tree.map(lambda a: a.reshape(tiles, *a.shape[2:]), out)
+        else:
+            out = solve_tiles(*t)
         out = jax.tree.map(lambda a: a.reshape(tiles * FORCE_TILE, *a.shape[2:])[:P]
                            .reshape(*lead, *a.shape[2:]), out)
         return out, jax.tree.map(lambda _: True, out)

@@ -387,3 +387,22 @@ def test_interrupt_returns_partial_result():
         _run("chains", callback=ctrl_c)
     r = _run("chains", callback=ctrl_c, catch_interrupt=True)
     assert r.interrupted and r.steps == 2 * CHUNK and r.stats.best.shape == (2 * CHUNK,)
+
+
+def test_chain_blocks_do_not_change_the_result(monkeypatch):
+    """On CPU, chains beyond CHAIN_BLOCK run in lax.map blocks: same states as one vmap."""
+    out, loops = {}, {}
+    for blk in (0, 8):
+        monkeypatch.setattr(anneal, "CHAIN_BLOCK", blk)
+        jax.clear_caches()  # the block size is read at trace time
+        st = anneal.init(jax.random.key(3), toy_energy, N, K, S, 32, PARAMS)
+        out[blk] = anneal.run_chunk(jax.random.key(4), st, PARAMS, 20, energy_fn=toy_energy,
+                                    n_symbols=S)
+        loops[blk] = str(jax.make_jaxpr(lambda s: anneal._step(
+            jax.random.key(0), s, PARAMS, toy_energy, 10**6, 0, S, "chains", 1, 10))(st))
+    jax.clear_caches()
+    assert loops[8].count("scan") > loops[0].count("scan")  # the blocks are a lax.map
+    (a, sa), (b, sb) = out[0], out[8]
+    assert np.array_equal(a.V, b.V) and np.array_equal(a.best_V, b.best_V)
+    assert np.array_equal(a.energy, b.energy) and np.array_equal(sa.quantiles, sb.quantiles)
+    assert int(jnp.sum(a.accepted)) > 0
