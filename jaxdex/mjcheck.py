@@ -37,6 +37,15 @@ turns away from the plan by ~1 deg/s with the session-1 settings impratio 10, dt
 ~0.2 deg/s with these), so long plans (6 s and more) need the lower creep to be judged
 on the plan and not on the simulator. MJX runs in fixed chunks of steps (one compile per
 model structure and batch size).
+
+Fingertip contacts are soft-finger contacts (condim 4): besides the friction cone, a
+torsional friction torque about the normal up to ``(2/3) mu a f_n`` (uniform pressure on
+a contact patch of radius a = ``patch``, default 2 mm, so it vanishes with mu). Point
+contacts (``patch = 0``, condim 3) leave the object free to spin about the line through
+two opposed contacts (a box pinched between two faces turns about the pinch axis held
+only by the third tip's friction): measured on box_3f_rotate plans (seeds 0-2, nominal),
+that mode turned the box 6-15 deg off the plan with point contacts and stays within
+2.2 deg with a 2 mm patch (benchmarks/results/plan_seeds.s5.md).
 """
 
 from __future__ import annotations
@@ -84,6 +93,7 @@ class CheckConfig(NamedTuple):
     drop_dist: float = 0.02
     force_interp: str = "linear"
     chunk: int = 100
+    patch: float = 0.002
 
 
 DEFAULT_CONFIG = CheckConfig()
@@ -241,7 +251,8 @@ def build_xml(scene: Scene, radii: np.ndarray, mus: np.ndarray, start: np.ndarra
             f'      <inertial pos="0 0 0" mass="{cfg.tip_mass:.9g}" '
             f'diaginertia="{_vs([cfg.tip_inertia] * 3)}"/>',
             f'      <geom name="tip{i}" type="sphere" size="{radii[i]:.9g}" '
-            f'friction="{mus[i]:.9g} 0.005 0.0001" contype="1" conaffinity="0" condim="3"/>',
+            f'friction="{mus[i]:.9g} {2.0 / 3.0 * mus[i] * cfg.patch:.9g} 0.0001" '
+            f'contype="1" conaffinity="0" condim="{4 if cfg.patch > 0 else 3}"/>',
             "    </body>",
         ]
     lines.append("  </worldbody>")
@@ -494,7 +505,7 @@ def run_mujoco(pb: Problem) -> tuple[np.ndarray, np.ndarray]:
         m.geom_friction[:] = f0
         m.body_mass[ob] *= pb.mass_scale[b]
         m.body_inertia[ob] *= pb.mass_scale[b]
-        m.geom_friction[fric, 0] *= pb.friction_scale[b]
+        m.geom_friction[fric, :2] *= pb.friction_scale[b]  # sliding and torsional
         d = mujoco.MjData(m)
         if pb.qinit is not None:
             d.qpos[:] = pb.qinit
@@ -593,7 +604,7 @@ def run_mjx(pb: Problem, chunk: int = 100) -> tuple[np.ndarray, np.ndarray]:
     bi = jnp.broadcast_to(mx.body_inertia, (B,) + mx.body_inertia.shape)
     bi = bi.at[:, ob].multiply(ms[:, None])
     gf = jnp.broadcast_to(mx.geom_friction, (B,) + mx.geom_friction.shape)
-    gf = gf.at[:, fric, 0].multiply(fs[:, None])
+    gf = gf.at[:, fric, :2].multiply(fs[:, None, None])
     mxb = mx.tree_replace({"body_mass": bm, "body_inertia": bi, "geom_friction": gf})
     axes = jax.tree.map(lambda _: None, mx).tree_replace(
         {"body_mass": 0, "body_inertia": 0, "geom_friction": 0})
@@ -695,6 +706,8 @@ def check_config(**kw: Any) -> CheckConfig:
         v = getattr(cfg, key)
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise user_error("check", key, v, "a positive number")
+    if not (isinstance(cfg.patch, (int, float)) and 0 <= cfg.patch < 0.05):
+        raise user_error("check", "patch", cfg.patch, "a contact-patch radius in [0, 0.05) m")
     if not (0 <= cfg.spread < 1):
         raise user_error("check", "spread", cfg.spread, "a number in [0, 1)")
     if not (isinstance(cfg.randomise, int) and cfg.randomise >= 0):

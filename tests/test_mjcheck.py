@@ -63,6 +63,21 @@ def test_negative_controls_fail_mujoco(runs, kind):
     assert v["worlds"][0]["reasons"]
 
 
+def test_soft_finger_torsion_scales_with_mu(runs):
+    """Tips are soft-finger contacts (condim 4) with torsional friction (2/3) mu a (patch
+    radius a); zero friction leaves no torsion either; patch = 0 gives point contacts."""
+    for name, mu in (("box", 0.8), ("no_friction", 0.0)):
+        m = mujoco.MjModel.from_xml_string(build_problem(runs[name], C).xml)
+        tip = m.geom("tip0").id
+        assert m.geom_condim[tip] == 4
+        np.testing.assert_allclose(m.geom_friction[tip][:2], [mu, 2 / 3 * mu * C.patch])
+    m = mujoco.MjModel.from_xml_string(
+        build_problem(runs["box"], check_config(backend="mujoco", patch=0.0)).xml)
+    assert m.geom_condim[m.geom("tip0").id] == 3
+    with pytest.raises(UserError):
+        check_config(patch=-0.001)
+
+
 def test_tolerances_are_applied(runs):
     v = check_run(runs["box"], check_config(backend="mujoco", randomise=0, pos_tol=1e-4))
     assert not v["pass"] and "position error" in v["worlds"][0]["reasons"]
