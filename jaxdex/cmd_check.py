@@ -31,6 +31,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--ang-tol", type=positive_float, default=3.0, help="degrees (default 3)")
     p.add_argument("--min-rate", type=float, default=1.0,
                    help="fraction of randomised worlds that must pass (default 1)")
+    p.add_argument("--patch", type=float, default=None, metavar="M",
+                   help="fingertip contact-patch radius of the torsional friction, m "
+                        "(default 0.002; 0 = point contacts)")
     p.add_argument("--brief", action="store_true", help="leave out the per-world entries")
     p.set_defaults(func=run)
 
@@ -42,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         raise user_error("check", "--min-rate", args.min_rate, "a number in [0, 1]")
     cfg = check_config(backend=args.backend, randomise=args.randomise, spread=args.spread,
                        seed=args.seed, pos_tol=args.pos_tol, ang_tol=args.ang_tol,
-                       min_rate=args.min_rate)
+                       min_rate=args.min_rate, patch=args.patch)
     if args.backend == "mjx":
         import jax
 

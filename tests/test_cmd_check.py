@@ -51,6 +51,8 @@ def test_user_errors_exit_2(run_dirs, tmp_path, capsys):
     (tmp_path / "trajectory.csv").write_text((run_dirs["box"] / "trajectory.csv").read_text())
     rc, out, err = _run(capsys, tmp_path, "--backend", "mujoco")
     assert rc == 2 and len(err.strip().splitlines()) == 1
+    rc, out, err = _run(capsys, run_dirs["box"], "--backend", "mujoco", "--patch", "-0.001")
+    assert rc == 2 and out == "" and "patch" in err and len(err.strip().splitlines()) == 1
     with pytest.raises(SystemExit) as exc:
         main(["check", str(tmp_path), "--backend", "gpu"])
     assert exc.value.code == 2
