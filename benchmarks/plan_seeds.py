@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/plan_seeds.py --seeds 20            # the three local scenes
     .venv/bin/python benchmarks/plan_seeds.py --seeds 2 --scenes box_3f_rotate --tag try
     .venv/bin/python benchmarks/plan_seeds.py --quick               # 1 seed, tiny budget
+    .venv/bin/python benchmarks/plan_seeds.py --recheck DIR --tag t  # re-check kept runs
 
 Each run is a fresh ``jaxdex plan SCENE --seed S --check --check-randomise 0`` process
 with the scene's own [planner] chains / steps unless --chains / --steps are given (the
@@ -12,6 +13,11 @@ collision), validation (``jaxdex.validate`` on plan.json alone), the nominal phy
 check (C MuJoCo, as ``jaxdex check DIR``), run / compile / wall seconds and the CPU
 seconds of the process. Writes benchmarks/results/plan_seeds[.TAG].csv (one row per run,
 rewritten after every run) and .md.
+
+``--recheck DIR`` plans nothing: it re-runs the nominal check (``jaxdex check RUN --backend
+mujoco --randomise 0``) on the run folders a ``--keep DIR`` study left (after a change to
+the check), keeping the plan columns of each folder's summary.json; the commit column
+then reads ``<plan commit>/check <commit>``.
 """
 
 from __future__ import annotations
@@ -88,6 +94,33 @@ def run_one(scene: str, seed: int, chains: int | None, steps: int | None, tmp: P
     return row
 
 
+def recheck_one(scene: str, seed: int, base: Path, old: dict) -> dict:
+    """Re-run the nominal check on a kept run folder; the plan columns come from ``old``
+    (the folder's row of an earlier study) or its summary.json."""
+    out = base / f"{scene}-{seed}"
+    s = json.loads((out / "summary.json").read_text())
+    cmd = [sys.executable, "-m", "jaxdex.cli", "check", str(out), "--backend", "mujoco",
+           "--randomise", "0", "--brief"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=1800, cwd=ROOT)
+    row = {k: "" for k in FIELDS} | old
+    row.update(scene=scene, seed=seed, chains=s.get("chains"), steps=s.get("steps"),
+               feasible=s.get("feasible"), validation=(s.get("validation") or {}).get("pass"),
+               energy=s.get("best_energy"), run_s=round(float(s.get("run_s") or 0), 2),
+               compile_s=round(float(s.get("compile_s") or 0), 2),
+               commit=f"{old.get('commit') or '?'}/check {_commit()}", error="")
+    try:
+        c = json.loads(r.stdout)
+    except ValueError:
+        row.update(check="", error=(r.stderr.strip().splitlines() or ["no verdict"])[-1][:200])
+        return row
+    mm = c.get("nominal_pos_error")
+    row.update(check=c.get("nominal_pass", c.get("pass")), check_supported=c.get("supported"),
+               nominal_pos_err_mm="" if mm is None else round(1e3 * mm, 3),
+               nominal_ang_err_deg=c.get("nominal_ang_error_deg", ""),
+               error=c.get("error", ""))
+    return row
+
+
 def _med(v: list) -> float:
     v = sorted(float(x) for x in v if x not in ("", None))
     return v[len(v) // 2] if v else float("nan")
@@ -143,12 +176,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tag", type=str, default=None, help="write plan_seeds.TAG.{csv,md}")
     ap.add_argument("--keep", type=Path, default=None, metavar="DIR",
                     help="keep each run's folder under DIR (default: a temp dir)")
+    ap.add_argument("--recheck", type=Path, default=None, metavar="DIR",
+                    help="re-check the SCENE-SEED folders under DIR (no planning)")
+    ap.add_argument("--from-csv", type=Path, default=None, metavar="CSV",
+                    help="with --recheck: the earlier study's csv (its wall/CPU/commit columns)")
     a = ap.parse_args(argv)
     scenes = ["box_3f_rotate"] if a.quick else a.scenes.split(",")
     seeds = 1 if a.quick else a.seeds
     chains, steps = (64, 50) if a.quick else (a.chains, a.steps)
     name = "plan_seeds" + (".quick" if a.quick else "") + (f".{a.tag}" if a.tag else "")
     t0, rows = time.time(), []
+    if a.recheck is not None:
+        old = {}
+        if a.from_csv is not None:
+            with open(a.from_csv, newline="") as fh:
+                old = {(r["scene"], int(r["seed"])): r for r in csv.DictReader(fh)}
+        for seed in range(a.seed_start, a.seed_start + seeds):
+            for scene in scenes:
+                if (a.recheck / f"{scene}-{seed}" / "summary.json").is_file():
+                    rows.append(recheck_one(scene, seed, a.recheck, old.get((scene, seed), {})))
+                    print(json.dumps(rows[-1]), flush=True)
+                    write_results(rows, name, time.time() - t0, argv)
+        print((RESULTS / f"{name}.md").read_text())
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(tmp)
         if a.keep is not None:
