@@ -29,8 +29,9 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest tests -m slow --durations=25
 
-# 256 chains x 600 steps: feasible on box_3f_rotate in about 2 minutes on 2 cores (the
-# full default, 1024 x 1000, is `jaxdex plan configs/scenes/box_3f_rotate.toml`).
+# 1024 chains x 600 steps on box_3f_rotate: feasible, about 1.5 minutes on 2 cores after
+# installation (the scene's own default, 1024 x 550, is
+# `jaxdex plan configs/scenes/box_3f_rotate.toml`).
 demo: $(STAMP)
 	$(BIN)/jaxdex plan configs/scenes/box_3f_rotate.toml --chains 1024 --steps 600 --chunk 50 \
 		--out runs/demo --force

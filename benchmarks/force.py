@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/force.py            # full: 10,000 problems, batches to 65536
     .venv/bin/python benchmarks/force.py --quick    # smoke run
+    .venv/bin/python benchmarks/force.py --throughput-only   # speed rows only (force_throughput.*)
 
 Writes benchmarks/results/force.csv (tidy: one row per measurement) and force.md
 (``--quick``: force_quick.*). Problems: ``jaxdex.force.random_problems``, 3D (sphere, box,
@@ -28,9 +29,10 @@ import numpy as np
 KS = (2, 3, 4, 6)
 SHAPES = {3: ("sphere", "box", "cylinder", "ellipsoid"), 2: ("disk", "rectangle")}
 COLD, WARM = 20, 8  # the planner's cold / warm iterations (jaxdex.problem)
-FIELDS = ["solver", "dtype", "dim", "k", "metric", "value", "batch", "iters", "tile", "layout"]
-TILES = (8, 16, 32, 64)  # tile sizes compared with the wide layout (solve_relaxed(tile=...))
-STUDY_TILE = 32  # the accuracy study is also run in this tiled layout (best by CPU time)
+FIELDS = ["solver", "dtype", "dim", "k", "metric", "value", "batch", "iters", "tile", "devices",
+          "layout"]
+TILES = (256, 512, 1024)  # chunk sizes compared with the wide layout (solve_relaxed(tile=...))
+STUDY_TILE = 512  # the accuracy study is also run in this tiled layout
 CLAR_N = 200  # Clarabel problems re-timed next to every throughput measurement
 
 
@@ -142,8 +144,14 @@ def degenerate_cases(k: int = 3) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--throughput-only", action="store_true",
+                    help="skip the relaxed accuracy study (Clarabel still solves the study "
+                         "sets); writes force_throughput.*")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results"))
     args = ap.parse_args(argv)
+    from jaxdex.jaxsetup import use_host_devices
+
+    use_host_devices()  # one CPU device per core, for the devices = D rows (before JAX)
     import jax
 
     jax.config.update("jax_enable_x64", True)  # float32 runs keep float32 arrays
@@ -161,13 +169,14 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[dict] = []
     t_start = time.perf_counter()
     load0 = os.getloadavg()
-    solve = jax.jit(solve_relaxed, static_argnames=("iters", "planar", "tile"))
+    solve = jax.jit(solve_relaxed, static_argnames=("iters", "planar", "tile", "devices"))
+    n_dev = jax.local_device_count()
 
-    def call(pr, dt, iters, planar, init=None, tile=0):
+    def call(pr, dt, iters, planar, init=None, tile=0, devices=1):
         a = [jnp.asarray(pr[x], dt) for x in ("points", "normals", "mu", "wrench", "com", "f_min")]
         act = pr.get("active")
         return solve(*a, None, act, default_params(), iters=iters, planar=planar, init=init,
-                     tile=tile)
+                     tile=tile, devices=devices)
 
     def add(solver, metric, value, **kw):
         rows.append(dict(solver=solver, metric=metric, value=value, **kw))
@@ -191,6 +200,8 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
     padded = {dim: cat([pad(sets[dim, k][0], max(KS)) for k in KS]) for dim in (3, 2)}
     study = [(d, t) for d in ("float64", "float32") for t in (0, STUDY_TILE)]
+    if args.throughput_only:
+        study = []
     for dtn, tile in study:  # the wide layout and the tiled one (the planner's)
         dt = jnp.dtype(dtn)
         agg = []
@@ -240,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
     # 2. iterations: cold and warm (perturbed problems: contacts ~1 mm, normals ~1 deg,
     #    wrench ~2 %) on the k = 3 sets, float32 (the planner's setting)
     rng = np.random.default_rng(7)
-    for dim in (3, 2):
+    for dim in () if args.throughput_only else (3, 2):
         pr, feas, tot = sets[dim, 3]
         pert = dict(pr)
         pert["points"] = pr["points"] + rng.normal(size=pr["points"].shape) * 1e-3
@@ -267,12 +278,12 @@ def main(argv: list[str] | None = None) -> int:
     #    problems, one at a time) is re-timed right before every relaxed measurement, in the
     #    same process, so each speed-up is a ratio of two timings taken under the same load.
     pr3, _, _ = sets[3, 3]
-    tile_sweep = (16, 32) if args.quick else TILES
+    tile_sweep = (512,) if args.quick else TILES
 
     def clar_now():
         return clarabel(pr3, limit=CLAR_N)[2]
 
-    def measure(dtn, warm, B, tile, label):
+    def measure(dtn, warm, B, tile, label, devices=1):
         dt = jnp.dtype(dtn)
         rep = np.resize(np.arange(len(pr3["mu"])), B)
         data = {key: v[rep] for key, v in pr3.items() if key != "shape"}
@@ -282,19 +293,20 @@ def main(argv: list[str] | None = None) -> int:
             prev = call(data, dt, COLD, False)
             init = (prev.forces, prev.dual)
         t0 = time.perf_counter()
-        jax.block_until_ready(call(data, dt, its, False, init, tile=tile))
+        jax.block_until_ready(call(data, dt, its, False, init, tile=tile, devices=devices))
         compile_s = time.perf_counter() - t0
         reps = max(3, min(30, int(1e5 // (B * its))))
         cs = clar_now()
         wall, cpu = [], []
         for _ in range(reps):
             t0, c0 = time.perf_counter(), time.process_time()
-            jax.block_until_ready(call(data, dt, its, False, init, tile=tile))
+            jax.block_until_ready(call(data, dt, its, False, init, tile=tile, devices=devices))
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
         w, c = float(np.median(wall)) / B, float(np.median(cpu)) / B
         name = "relaxed_warm" if warm else "relaxed_cold"
-        kw = dict(dtype=dtn, dim=3, k=3, batch=B, iters=its, tile=tile, layout=label)
+        kw = dict(dtype=dtn, dim=3, k=3, batch=B, iters=its, tile=tile, devices=devices,
+                  layout=label)
         add(name, "compile_s", compile_s, **kw)
         add(name, "us_per_problem_wall", w * 1e6, **kw)
         add(name, "us_per_problem_cpu", c * 1e6, **kw)
@@ -303,34 +315,39 @@ def main(argv: list[str] | None = None) -> int:
             for clock, mine in (("wall", w), ("cpu", c)):
                 add(name, f"speedup_vs_clarabel_{part}_{clock}", cs[f"{part}_{clock}"] / mine, **kw)
         add(name, "loadavg1", os.getloadavg()[0], **kw)
-        print(f"{name} {dtn} B={B} tile={tile} iters={its}: {c * 1e6:.2f} us/problem CPU "
+        print(f"{name} {dtn} B={B} tile={tile} devices={devices} iters={its}: "
+              f"{c * 1e6:.2f} us/problem CPU "
               f"({w * 1e6:.2f} wall); vs solve_exact {cs['e2e_cpu'] / c:.0f}x CPU "
               f"({cs['e2e_wall'] / w:.0f}x wall), vs Clarabel call {cs['solver_cpu'] / c:.0f}x "
               f"CPU ({cs['solver_wall'] / w:.0f}x wall); compile {compile_s:.1f}s, "
               f"load {os.getloadavg()[0]:.1f}", file=sys.stderr)
-        return c
+        return w
 
-    # 3a. layouts side by side: one wide vectorised batch (tile=0) vs lax.map over tiles
+    # 3a. layouts side by side: one wide vectorised batch (tile=0) vs lax.map over chunks,
+    #     on one device and split over the devices (one per core); best by WALL time
     best = {}
     for warm, B in ((False, 1024), (True, 1024)) if args.quick else ((False, 4096), (True, 16384)):
-        cpu = {0: measure("float32", warm, B, 0, "wide")}
+        wall = {(0, 1): measure("float32", warm, B, 0, "wide")}
         for t in tile_sweep:
-            cpu[t] = measure("float32", warm, B, t, "tiled")
-        best[warm] = min(cpu, key=cpu.get)
-        add("relaxed_warm" if warm else "relaxed_cold", "best_tile", best[warm], dtype="float32",
-            dim=3, k=3, batch=B, iters=WARM if warm else COLD)
-    # 3b. batch sweep (float32 cold), wide and with the best tile; float64 and warm spot checks
-    tile_c = best[False]
+            for d in sorted({1, n_dev}):
+                wall[t, d] = measure("float32", warm, B, t, "tiled", d)
+        best[warm] = min(wall, key=wall.get)
+        for name, v in zip(("best_tile", "best_devices"), best[warm], strict=True):
+            add("relaxed_warm" if warm else "relaxed_cold", name, v, dtype="float32",
+                dim=3, k=3, batch=B, iters=WARM if warm else COLD)
+    # 3b. batch sweep (float32 cold), wide and the best layout; float64 spot checks
+    tile_c, dev_c = best[False]
     for B in batches:
         if B == 4096 and not args.quick:
             continue  # measured in 3a
         measure("float32", False, B, 0, "wide")
         if tile_c and B > tile_c:
-            measure("float32", False, B, tile_c, "tiled")
+            measure("float32", False, B, tile_c, "tiled", dev_c)
     for warm, B in ((False, 4096), (True, 16384)):
-        for tile in (0, best[warm]) if best[warm] else (0,):
+        tile, dev = best[warm]
+        for t, d in ((0, 1), (tile, dev)) if tile else ((0, 1),):
             if not args.quick:
-                measure("float64", warm, B, tile, "tiled" if tile else "wide")
+                measure("float64", warm, B, t, "tiled" if t else "wide", d)
     add("benchmark", "wall_s", time.perf_counter() - t_start)
     load1 = os.getloadavg()
     add("benchmark", "loadavg1_start", load0[0])
@@ -339,6 +356,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     suffix = "_quick" if args.quick else ""
+    suffix += "_throughput" if args.throughput_only else ""
     with open(out / f"force{suffix}.csv", "w", newline="") as fh:
         wr = csv.DictWriter(fh, fieldnames=FIELDS)
         wr.writeheader()
@@ -357,22 +375,25 @@ def _fmt(v) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
+KEY = ("solver", "dtype", "batch", "iters", "tile", "devices")
+
+
 def _throughput_table(rows) -> list[str]:
     """One line per (solver, dtype, batch, iters, tile) throughput measurement."""
     keys = []
     for r in rows:
         if r["metric"] == "us_per_problem_cpu":
-            keys.append(tuple(r.get(x) for x in ("solver", "dtype", "batch", "iters", "tile")))
+            keys.append(tuple(r.get(x) for x in KEY))
     cols = ["us_per_problem_cpu", "us_per_problem_wall", "speedup_vs_clarabel_e2e_cpu",
             "speedup_vs_clarabel_e2e_wall", "speedup_vs_clarabel_solver_cpu",
             "speedup_vs_clarabel_solver_wall", "compile_s", "loadavg1"]
-    out = ["| solver | dtype | batch | iters | tile | us/problem CPU | us/problem wall | "
-           "x solve_exact CPU | x solve_exact wall | x Clarabel call CPU | "
+    out = ["| solver | dtype | batch | iters | tile | devices | us/problem CPU | "
+           "us/problem wall | x solve_exact CPU | x solve_exact wall | x Clarabel call CPU | "
            "x Clarabel call wall | compile s | load |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for key in keys:
         val = {r["metric"]: r["value"] for r in rows if r["metric"] in cols and tuple(
-            r.get(x) for x in ("solver", "dtype", "batch", "iters", "tile")) == key}
+            r.get(x) for x in KEY) == key}
         out.append("| " + " | ".join("0 (wide)" if i == 4 and not x else str(x)
                                      for i, x in enumerate(key)) + " | "
                    + " | ".join(_fmt(val.get(c, "")) for c in cols) + " |")
@@ -380,7 +401,8 @@ def _throughput_table(rows) -> list[str]:
 
 
 def write_md(path, rows, host, stamp, args, n_study) -> None:
-    cmd = "benchmarks/force.py" + (" --quick" if args.quick else "")
+    cmd = "benchmarks/force.py" + (" --quick" if args.quick else "") + (
+        " --throughput-only" if args.throughput_only else "")
     lines = [
         "# Relaxed force solve (barrier Newton) vs Clarabel",
         "",
@@ -398,8 +420,11 @@ def write_md(path, rows, host, stamp, args, n_study) -> None:
         "",
         "Throughput: 3D k = 3 problems (the study's set, repeated to the batch), float32 unless "
         "stated. Layout `tile = 0 (wide)`: the flattened batch as one vectorised problem; "
-        "`tile = T`: solve_relaxed(..., tile=T), tiles of T problems one after another under "
-        "lax.map. Clarabel is re-timed on "
+        "`tile = T`: solve_relaxed(..., tile=T), chunks of T problems one after another under "
+        "lax.map, each a vmap over 16-problem sub-tiles; `devices = D`: solve_relaxed(..., "
+        "devices=D), the batch split over D CPU devices (one per core, "
+        "jaxdex.jaxsetup.use_host_devices), each solving its share in the tile layout. The "
+        "best layout is chosen by wall time. Clarabel is re-timed on "
         f"{CLAR_N} of the same problems, one at a time, right before each row: `solve_exact` = "
         "jaxdex.force.solve_exact end to end (Python set-up + Clarabel + unpacking); `Clarabel "
         "call` = DefaultSolver(P, q, A, b, cones) construction + solve() on matrices prepared "
@@ -427,9 +452,11 @@ def write_md(path, rows, host, stamp, args, n_study) -> None:
             lines += _throughput_table(rows)
             for r in rows:
                 if r["metric"] == "best_tile":
+                    dev = next(x["value"] for x in rows if x["metric"] == "best_devices"
+                               and x["solver"] == r["solver"] and x["batch"] == r["batch"])
                     lines.append("")
-                    lines.append(f"Best tile by CPU time, {r['solver']} B={r['batch']}: "
-                                 f"{r['value']} (0 = wide).")
+                    lines.append(f"Best layout by wall time, {r['solver']} B={r['batch']}: "
+                                 f"tile {r['value']} (0 = wide), devices {dev}.")
             lines.append("")
             continue
         head = "| solver | dtype | dim | k | metric | batch | iters | value |"

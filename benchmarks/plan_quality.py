@@ -38,10 +38,14 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--scenes", type=str, default=None, help="comma list")
     ap.add_argument("--methods", type=str, default=",".join(METHODS))
+    ap.add_argument("--baseline-seeds", type=int, default=None,
+                    help="seeds of the random / greedy baselines (default: --seeds)")
     ap.add_argument("--tag", type=str, default="",
                     help="write plan_quality.TAG.{csv,md,png} (keeps the default tables)")
     a = ap.parse_args()
+    from jaxdex.jaxsetup import use_host_devices
 
+    use_host_devices()  # as the jaxdex command: chains split over one CPU device per core
     import jax
 
     from jaxdex.jaxsetup import enable_compilation_cache
@@ -55,19 +59,22 @@ def main() -> int:
 
     seeds = a.seeds or (2 if a.quick else 20)
     chains = a.chains or (64 if a.quick else 1024)
-    steps = a.steps or (100 if a.quick else DEFAULT_STEPS)
+    steps = a.steps or (100 if a.quick else None)  # None: the scene's [planner] steps
     scenes = a.scenes.split(",") if a.scenes else SCENES
     methods = a.methods.split(",")
     rows = []
     for name in scenes:
         scene = load_scene(ROOT / "configs" / "scenes" / f"{name}.toml")
+        n_steps = steps or scene.planner.steps or DEFAULT_STEPS
         for method in methods:
-            for seed in range(seeds):
+            n_seeds = seeds if method == "anneal" else (a.baseline_seeds or seeds)
+            for seed in range(n_seeds):
                 t0 = time.perf_counter()
-                p = plan(scene, chains=chains, seed=seed, steps=steps, mode=METHODS[method])
+                p = plan(scene, chains=chains, seed=seed, steps=n_steps, mode=METHODS[method])
                 wall = time.perf_counter() - t0
                 row = dict(
-                    scene=name, method=method, seed=seed, chains=chains, steps=steps,
+                    scene=name, method=method, seed=seed, chains=chains, steps=n_steps,
+                    devices=p.stats.get("devices", 1),
                     feasible=bool(p.feasible), energy=p.energy,
                     evaluations=p.stats["energy_evaluations"], run_s=p.stats["run_s"],
                     compile_s=p.stats["compile_s"], wall_s=wall,
@@ -88,8 +95,11 @@ def main() -> int:
         f"- machine: {platform.machine()} {os.cpu_count()} CPUs, load average "
         f"{os.getloadavg()[0]:.1f} (shared with other jobs: times are pessimistic)",
         f"- command: `.venv/bin/python benchmarks/plan_quality.py {' '.join(sys.argv[1:])}`",
-        f"- {seeds} seeds, {chains} chains, {steps} steps per chain (equal evaluation budget "
-        "for every method); success = exact Clarabel check ok in every phase",
+        f"- {seeds} seeds ({a.baseline_seeds or seeds} for random / greedy), {chains} chains, "
+        f"{steps or 'the scene default'} steps per chain (equal evaluation budget for every "
+        "method); success = exact Clarabel check ok in every phase; chains split over "
+        f"{max(r['devices'] for r in rows)} CPU devices (as `jaxdex plan`); run s = annealing "
+        "wall time without compile",
         "",
         "| scene | method | success | median best energy | median run s | max run s |",
         "|---|---|---|---|---|---|",

@@ -312,6 +312,7 @@ def run(args: argparse.Namespace) -> int:
             "best_energy": float(plan.energy),
             "feasible": bool(plan.feasible),
             "device": str(stats.get("device", environment["device"])),
+            "devices": int(stats.get("devices", 1)),
             "duration": None if timing is None else timing["msrs_duration"],
             "timing": timing,
             "timing_error": timing_error,
@@ -325,7 +326,8 @@ def run(args: argparse.Namespace) -> int:
             "plot_error": plot_error,
             "robots": robot_info,
             "stats": {k: v for k, v in stats.items() if k not in (
-                "chains", "steps", "energy_evaluations", "compile_s", "run_s", "device")},
+                "chains", "steps", "energy_evaluations", "compile_s", "run_s", "device",
+                "devices")},
             "outputs": outputs,
         })
         write_json(out / "summary.json", summary)

@@ -345,6 +345,7 @@ def plan(
         "anneal_s": float(anneal_s),
         "check_s": float(check_s),
         "device": f"{dev.platform}:{dev.device_kind}",
+        "devices": anneal.shard_devices(chains, mode),  # the chains run split over these
         "mode": mode,
         "best_chain": int(res.best_chain),
         "candidate": int(ci),

@@ -86,9 +86,19 @@ QUANTILES = (0.0, 0.1, 0.5, 0.9, 1.0)
 _BIG = np.iinfo(np.int32).max
 SHARD_AXIS = "chains"
 CHAIN_BLOCK = 512
-"""On CPU, a step of more chains than this (a multiple of it) runs them in blocks of
-CHAIN_BLOCK one after another (``lax.map``), so each block's working set stays in cache:
-box_3f_rotate at 4096 chains on 2 devices, 74 vs 94 us CPU per chain-step."""
+"""In one CPU device's share of a sharded run (:func:`cpu_share`), a step of more chains
+than this (a multiple of it) runs them in blocks of CHAIN_BLOCK one after another
+(``lax.map``), so each block's working set stays in cache: box_3f_rotate at 4096 chains
+on 2 devices, 74 vs 94 us CPU per chain-step."""
+
+
+def cpu_share() -> bool:
+    """True while tracing one CPU device's share of a sharded run (inside the shard_map
+    of ``run_chunk(devices > 1)``). Such a share runs on one core, where cache-sized blocks
+    (CHAIN_BLOCK chains, ``energy.FORCE_CHUNK`` force tiles under ``lax.map``) beat one
+    wide batch; an unsharded run keeps the wide batch, which XLA spreads over the cores."""
+    mesh = jax.sharding.get_abstract_mesh()
+    return jax.default_backend() == "cpu" and SHARD_AXIS in mesh.manual_axes
 
 
 class AnnealParams(NamedTuple):
@@ -403,7 +413,7 @@ def _step(key, state, params, energy_fn, max_steps, t, n_symbols, mode, replicas
         )
     )
     xs = (draws, state, T, T_base)
-    blk = CHAIN_BLOCK if jax.default_backend() == "cpu" else 0
+    blk = CHAIN_BLOCK if cpu_share() else 0
     if blk and C > blk and C % blk == 0:  # blocks of chains one after another (cache)
         xs = jax.tree_util.tree_map(lambda a: a.reshape(C // blk, blk, *a.shape[1:]), xs)
         out = jax.lax.map(lambda x: chains(*x), xs)

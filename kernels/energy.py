@@ -62,8 +62,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 from jax.tree_util import Partial
+from jaxdex.kernels import anneal, montana, surfaces
 from jaxdex.kernels import force as kforce
-from jaxdex.kernels import montana, surfaces
 
 Array = Any
 
@@ -341,11 +341,12 @@ def _folded_solver(iters: int, cone: str, planar: bool, warm: bool) -> Any:
     slower again (its intermediates leave the cache). The rule stacks all problems and
     solves them as a vmap over tiles of :data:`FORCE_TILE` problems (padded by repeating
     the last one): the same arithmetic per problem, at the best layout for any phase
-    count. On CPU, when the tile count is a multiple of :data:`FORCE_CHUNK`, the tiles
-    run FORCE_CHUNK at a time under ``lax.map`` (512 problems whose intermediates stay in
-    cache; the solver's own ``tile``, 32 problems at a time, is dominated by per-kernel
-    overhead). That runs on one core, so the planner gets its parallelism from devices:
-    ``anneal.run(shard=True)`` on one CPU device per core (``jaxsetup.use_host_devices``).
+    count. In one CPU device's share of a sharded run (``anneal.cpu_share``: one core
+    each, ``anneal.run(shard=True)`` on one CPU device per core, as ``jaxdex plan`` runs),
+    when the tile count is a multiple of :data:`FORCE_CHUNK`, the tiles run FORCE_CHUNK
+    at a time under ``lax.map`` (512 problems whose intermediates stay in cache; 32
+    problems at a time is dominated by per-kernel overhead). Unsharded, the tiles stay
+    one vmapped batch, which XLA spreads over the cores.
     box_3f_rotate, 1024 chains, 2 cores, side by side under load: 2 devices + chunks
     19.4k chain-steps/s (83 us CPU per chain-step), 1 device + one vmapped batch 10.4k
     (155 us). Not differentiable in reverse mode: gradients use the solver directly.
@@ -384,7 +385,7 @@ def _folded_solver(iters: int, cone: str, planar: bool, warm: bool) -> Any:
         ranks = (2, 2, 1, 1, 1, 1, 2, 1) + (2,) * len(args[9])
         t = [tile(a, r) for a, r in zip(probs, ranks, strict=True)]
         solve_tiles = jax.vmap(lambda *a: raw(*a[:8], params, tuple(a[8:])))
-        ch = FORCE_CHUNK if jax.default_backend() == "cpu" else 0
+        ch = FORCE_CHUNK if anneal.cpu_share() else 0
         if ch and tiles > ch and tiles % ch == 0:
             t = [a.reshape(tiles // ch, ch, *a.shape[1:]) for a in t]
             out = lax.map(lambda xs: solve_tiles(*xs), t)

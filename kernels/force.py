@@ -92,7 +92,10 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
+from jax.sharding import Mesh
+from jax.sharding import PartitionSpec as P
 
 
 class RelaxedParams(NamedTuple):
@@ -334,6 +337,7 @@ def solve_relaxed(
     adapt_every: int = 0,
     method: str = "ipm",
     tile: int = 0,
+    devices: int = 1,
 ) -> RelaxedResult:
     """Relaxed contact-force solve, batched over leading axes ``...``.
 
@@ -345,15 +349,20 @@ def solve_relaxed(
     ``dual`` field is zeros (kept for the interface; ADMM stores its scaled dual there).
     ``tile`` (static): 0 solves the flattened batch B as one wide vectorised problem; a
     positive value pads B to a multiple of ``tile`` (repeating the last problem, results
-    dropped) and solves the (B/tile, tile) tiles one after another under ``lax.map``, so
-    each tile's working set stays in cache (same arithmetic per problem; less CPU per
-    problem in benchmarks/results/force.md, but the tiles run on one core: the planner
-    keeps one vmapped batch of tiles, see energy._folded_solver). Batches of at most
-    ``tile`` problems run unpadded.
+    dropped) and solves chunks of ``tile`` problems one after another under ``lax.map``,
+    each chunk as a vmap over sub-tiles of :data:`SUB_TILE` problems (when ``tile`` is a
+    multiple of it), so each chunk's working set stays in cache: same arithmetic per
+    problem, less CPU per problem (512: benchmarks/results/force.md), but one core.
+    ``devices`` (static): split the batch over the first ``devices`` local devices
+    (``shard_map``, padded likewise), each solving its share in the ``tile`` layout; on
+    CPU, one device per core (``jaxdex.jaxsetup.use_host_devices``) gives the cores back.
     Call under jit (e.g. ``jax.jit(solve_relaxed, static_argnames=("iters", ...))``).
     """
     if tile < 0:
         raise ValueError(f"solve_relaxed: tile = {tile!r}: expected an integer >= 0")
+    if not 1 <= devices <= jax.local_device_count():
+        raise ValueError(f"solve_relaxed: devices = {devices!r}: expected 1 to "
+                         f"{jax.local_device_count()} (the local devices)")
     if cone != "soc":
         raise ValueError(f"solve_relaxed: cone = {cone!r}: only 'soc' is supported")
     points = jnp.asarray(points)
@@ -415,20 +424,49 @@ def solve_relaxed(
 
     args = (tuple(flat[:8]), init_f, init_u, tuple(rest))
     B = flat[0].shape[0]
-    if tile and B > tile:
-        nt = -(-B // tile)
-        pad = nt * tile - B
 
-        def to_tiles(a):
-            if pad:
-                a = jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)])
-            return a.reshape((nt, tile) + a.shape[1:])
+    def solve(args):
+        return _in_chunks(lambda xs: run(*xs), args, tile)
 
-        out = lax.map(lambda xs: run(*xs), jax.tree.map(to_tiles, args))
-        out = jax.tree.map(lambda a: a.reshape((nt * tile,) + a.shape[2:])[:B], out)
-    else:
-        out = run(*args)
+    if devices > 1:
+        per = max(tile, 1)
+        n = -(-B // (devices * per)) * devices * per
+        args = jax.tree.map(lambda a: _pad_rows(a, n), args)
+        mesh = Mesh(np.asarray(jax.local_devices()[:devices]), ("batch",))
+        solve = jax.shard_map(solve, mesh=mesh, in_specs=P("batch"), out_specs=P("batch"),
+                              check_vma=False)
+    out = jax.tree.map(lambda a: a[:B], solve(args))
     return jax.tree.map(lambda a: a.reshape(lead + a.shape[1:]), out)
+
+
+SUB_TILE = 16
+"""Problems per vectorised sub-tile of a ``tile`` chunk (see ``solve_relaxed``)."""
+
+
+def _pad_rows(a: jax.Array, n: int) -> jax.Array:
+    """a (B, ...) padded to (n, ...) by repeating its last row."""
+    pad = n - a.shape[0]
+    return jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]) if pad else a
+
+
+def _in_chunks(fn, args, tile: int):
+    """fn over batch-first pytree ``args`` (B, ...): chunks of ``tile`` rows one after
+    another (``lax.map``), each a vmap over sub-tiles of SUB_TILE rows; tile 0: fn(args)."""
+    B = jax.tree.leaves(args)[0].shape[0]
+    if not tile or B <= tile:
+        return fn(args)
+    nt = -(-B // tile)
+    sub = SUB_TILE if tile % SUB_TILE == 0 else tile
+
+    def chunk(xs):
+        xs = jax.tree.map(lambda a: a.reshape((tile // sub, sub) + a.shape[1:]), xs)
+        out = jax.vmap(fn)(xs)
+        return jax.tree.map(lambda a: a.reshape((tile,) + a.shape[2:]), out)
+
+    xs = jax.tree.map(lambda a: _pad_rows(a, nt * tile).reshape((nt, tile) + a.shape[1:]),
+                      args)
+    out = lax.map(chunk, xs)
+    return jax.tree.map(lambda a: a.reshape((nt * tile,) + a.shape[2:])[:B], out)
 
 
 def _admm_run(pre, init_f, init_u, rho, alpha, eps2, planar, iters, adapt_every, dt):
@@ -523,7 +561,8 @@ def _finish(pre, z, u, tol, eps, smooth, lead):
 
 solve_relaxed_jit = jax.jit(
     solve_relaxed,
-    static_argnames=("iters", "cone", "planar", "smooth", "adapt_every", "method", "tile"),
+    static_argnames=("iters", "cone", "planar", "smooth", "adapt_every", "method", "tile",
+                     "devices"),
 )
 
 

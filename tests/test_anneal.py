@@ -390,8 +390,10 @@ def test_interrupt_returns_partial_result():
 
 
 def test_chain_blocks_do_not_change_the_result(monkeypatch):
-    """On CPU, chains beyond CHAIN_BLOCK run in lax.map blocks: same states as one vmap."""
+    """In a CPU device's share, chains beyond CHAIN_BLOCK run in lax.map blocks: the same
+    states as one vmap."""
     out, loops = {}, {}
+    monkeypatch.setattr(anneal, "cpu_share", lambda: True)  # as in a device's share
     for blk in (0, 8):
         monkeypatch.setattr(anneal, "CHAIN_BLOCK", blk)
         jax.clear_caches()  # the block size is read at trace time

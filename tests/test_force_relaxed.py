@@ -116,26 +116,30 @@ def test_batch_axes_warm_start_and_dtype():
     np.testing.assert_allclose(np.asarray(r32.total)[ok], np.asarray(flat.total)[ok], rtol=1e-2)
 
 
-def test_tiled_layout_matches_wide():
-    """Warm start, tile=3 on batch axes (2, 4): 8 problems padded to 9, 3 tiles under
-    lax.map give the wide solve's results (one compile: the planner's warm case)."""
-    pr = random_problems(5, 8, 3)
+@pytest.mark.parametrize("tile", [3, 32])
+def test_tiled_layout_matches_wide(tile):
+    """Warm start on batch axes (2, 20): 40 problems padded to a multiple of ``tile``,
+    chunks under lax.map (tile 32: each a vmap over two 16-problem sub-tiles) give the
+    wide solve's results."""
+    pr = random_problems(5, 40, 3)
     args = (pr["points"], pr["normals"], pr["mu"], pr["wrench"], pr["com"], pr["f_min"])
     cold = solve(*args, None, None, default_params(), iters=IT)
     pert = list(args)
     pert[3] = pert[3] * 1.02
     wide = solve(*pert, None, None, default_params(), iters=5, init=(cold.forces, cold.dual))
-    shaped = [a.reshape((2, 4) + a.shape[1:]) for a in pert]
-    init = tuple(a.reshape((2, 4) + a.shape[1:]) for a in (cold.forces, cold.dual))
-    tiled = solve(*shaped, None, None, default_params(), iters=5, init=init, tile=3)
-    assert tiled.forces.shape == (2, 4, 3, 3)
-    tiled = jax.tree.map(lambda a: a.reshape((8,) + a.shape[2:]), tiled)
+    shaped = [a.reshape((2, 20) + a.shape[1:]) for a in pert]
+    init = tuple(a.reshape((2, 20) + a.shape[1:]) for a in (cold.forces, cold.dual))
+    tiled = solve(*shaped, None, None, default_params(), iters=5, init=init, tile=tile)
+    assert tiled.forces.shape == (2, 20, 3, 3)
+    tiled = jax.tree.map(lambda a: a.reshape((40,) + a.shape[2:]), tiled)
     assert np.array_equal(np.asarray(tiled.feasible), np.asarray(wide.feasible))
     np.testing.assert_allclose(np.asarray(tiled.total), np.asarray(wide.total), rtol=1e-7)
     np.testing.assert_allclose(np.asarray(tiled.forces), np.asarray(wide.forces), rtol=1e-6,
                                atol=1e-9 * float(np.max(np.asarray(wide.scale))))
     with pytest.raises(ValueError):
         solve_relaxed(*args, tile=-1)
+    with pytest.raises(ValueError, match="devices"):
+        solve_relaxed(*args, devices=jax.local_device_count() + 1)
 
 
 def test_grasps_far_above_the_load_against_clarabel():

@@ -51,6 +51,16 @@ SCRIPT = textwrap.dedent(
         }
     mesh = sharding.chain_mesh(6)
     out["mesh_for_6"] = int(mesh.devices.size)
+    # the relaxed force solve split over the 4 devices (50 problems, padded) = 1 device
+    from jaxdex.force import random_problems
+    from jaxdex.kernels.force import solve_relaxed
+    pr = random_problems(3, 50, 3)
+    fa = [pr[x] for x in ("points", "normals", "mu", "wrench", "com", "f_min")]
+    one = solve_relaxed(*fa, iters=12)
+    four = solve_relaxed(*fa, iters=12, devices=4, tile=16)
+    out["force_total_maxrel"] = float(np.max(np.abs(np.asarray(four.total)
+                                                    / np.asarray(one.total) - 1)))
+    out["force_feasible_equal"] = bool(np.array_equal(one.feasible, four.feasible))
     json.dump(out, sys.stdout)
     """
 )
@@ -73,3 +83,4 @@ def test_four_fake_devices_match_one_device():
         assert o["best_V_equal"] and o["V_equal"] and o["aux_equal"], o
         assert o["best_E_maxdiff"] <= 1e-12, o
     assert out["tempering"]["swaps"][0] == out["tempering"]["swaps"][1] > 0
+    assert out["force_feasible_equal"] and out["force_total_maxrel"] <= 1e-9, out
