@@ -7,7 +7,9 @@ Each chain count runs in its own subprocess (so its peak RSS is its own): init, 
 compiled chunk of ``--steps`` steps (compile time reported apart), then ``--reps`` timed
 chunks. The sequential reference (jaxdex.reference.anneal: NumPy + Clarabel, one chain)
 runs in the same invocation, full (Compute_energy(V) every step, as the thesis) and
-incremental. Writes benchmarks/results/plan_throughput.csv and .md.
+incremental. Every chain count is measured on one CPU device and on one device per core
+(``--devices``, side by side; the chains split over the devices as ``jaxdex plan`` does).
+Writes benchmarks/results/plan_throughput.csv and .md.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import os
 import platform
 import resource
@@ -49,22 +52,33 @@ def one(chains: int, steps: int, reps: int) -> dict:
     t0 = time.perf_counter()
     state = anneal.init(jax.random.PRNGKey(0), fn, st.n, st.k, st.n_symbols, chains, params,
                         aux0=ken.empty_cache(st, arr))
+    devices = anneal.shard_devices(chains)
+    if devices > 1:  # as anneal.run(shard=True): each device runs its share of the chains
+        import numpy as np
+        from jax.sharding import Mesh
+
+        from jaxdex.sharding import shard_chains
+
+        mesh = Mesh(np.asarray(jax.local_devices()[:devices]), (anneal.SHARD_AXIS,))
+        state = shard_chains(state, mesh)
     jax.block_until_ready(state)
     init_s = time.perf_counter() - t0
-    kw = dict(energy_fn=fn, n_symbols=st.n_symbols)
+    kw = dict(energy_fn=fn, n_symbols=st.n_symbols, devices=devices)
     t0 = time.perf_counter()
     state, _ = anneal.run_chunk(jax.random.PRNGKey(1), state, params, steps, **kw)
     jax.block_until_ready(state)
     first_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for r in range(reps):
         state, stats = anneal.run_chunk(jax.random.PRNGKey(2 + r), state, params, steps, **kw)
     jax.block_until_ready(state)
     run_s = time.perf_counter() - t0
+    cpu_us = (time.process_time() - c0) / (chains * steps * reps) * 1e6
     rate = chains * steps * reps / run_s
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # MiB (Linux: KiB)
-    return dict(method="jax", chains=chains, steps=steps * reps, run_s=run_s,
-                chain_steps_per_s=rate, compile_s=max(first_s - run_s / reps, 0.0),
+    return dict(method="jax", chains=chains, devices=devices, steps=steps * reps, run_s=run_s,
+                chain_steps_per_s=rate, cpu_us_per_chain_step=cpu_us,
+                load=os.getloadavg()[0], compile_s=max(first_s - run_s / reps, 0.0),
                 init_s=init_s, peak_rss_mib=rss, best=float(stats.best[-1]))
 
 
@@ -81,7 +95,8 @@ def reference_rate(seconds: float, incremental: bool) -> dict:
                            time_limit=seconds)
     rate = (res.evaluations - 1) / res.seconds
     return dict(method="reference_incremental" if incremental else "reference", chains=1,
-                steps=res.evaluations - 1, run_s=res.seconds, chain_steps_per_s=rate,
+                devices=1, steps=res.evaluations - 1, run_s=res.seconds, chain_steps_per_s=rate,
+                cpu_us_per_chain_step=math.nan, load=os.getloadavg()[0],
                 compile_s=0.0, init_s=0.0,
                 peak_rss_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
                 best=res.best_energy)
@@ -94,13 +109,20 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=None, help="steps per chunk")
     ap.add_argument("--reps", type=int, default=None)
     ap.add_argument("--ref-seconds", type=float, default=None)
+    ap.add_argument("--devices", type=str, default=None,
+                    help="comma list of CPU device counts to compare (default: 1 and the cores)")
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     steps = a.steps or (10 if a.quick else 20)
     reps = a.reps or (1 if a.quick else 3)
     if a.one is not None:
+        from jaxdex.jaxsetup import use_host_devices
+
+        use_host_devices()  # $JAXDEX_DEVICES from the parent, before JAX starts
         print("RESULT " + json.dumps(one(a.one, steps, reps)), flush=True)
         return 0
+    cores = len(os.sched_getaffinity(0))
+    devs = [int(d) for d in a.devices.split(",")] if a.devices else sorted({1, cores})
     chains = [int(c) for c in a.chains.split(",")] if a.chains else (
         [1, 64, 256] if a.quick else [1, 16, 256, 1024, 4096, 16384]
     )
@@ -110,16 +132,19 @@ def main() -> int:
         print(r, flush=True)
         rows.append(r)
     for c in chains:
-        cmd = [sys.executable, __file__, "--one", str(c), "--steps", str(steps),
-               "--reps", str(reps)]
-        out = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-        line = [x for x in out.stdout.splitlines() if x.startswith("RESULT ")]
-        if not line:
-            print(out.stderr[-2000:], file=sys.stderr)
-            continue
-        r = json.loads(line[0][7:])
-        print(r, flush=True)
-        rows.append(r)
+        for d in devs:  # side by side: one device, and one device per core
+            cmd = [sys.executable, __file__, "--one", str(c), "--steps", str(steps),
+                   "--reps", str(reps)]
+            env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+            env["JAXDEX_DEVICES"] = str(d)
+            out = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
+            line = [x for x in out.stdout.splitlines() if x.startswith("RESULT ")]
+            if not line:
+                print(out.stderr[-2000:], file=sys.stderr)
+                continue
+            r = json.loads(line[0][7:])
+            print(r, flush=True)
+            rows.append(r)
     ref = rows[0]["chain_steps_per_s"]
     for r in rows:
         r["speedup_vs_reference"] = r["chain_steps_per_s"] / ref
@@ -141,13 +166,18 @@ def main() -> int:
         "- scene: box_3f_rotate (n = 16, k = 3, S = 9), float32, warm-started forces",
         "- one chain-step = one proposal and its energy evaluation; compile time apart",
         "",
-        "| method | chains | chain-steps/s | x reference | compile s | peak RSS MiB |",
-        "|---|---|---|---|---|---|",
+        "- devices: CPU devices the chains are split over (anneal.run(shard=True), what",
+        "  `jaxdex plan` uses: one per core); CPU us = process CPU time per chain-step",
+        "",
+        "| method | chains | devices | chain-steps/s | x reference | CPU us/chain-step | "
+        "compile s | peak RSS MiB | load |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['method']} | {r['chains']} | {r['chain_steps_per_s']:.0f} | "
-            f"{r['speedup_vs_reference']:.1f} | {r['compile_s']:.1f} | {r['peak_rss_mib']:.0f} |"
+            f"| {r['method']} | {r['chains']} | {r['devices']} | {r['chain_steps_per_s']:.0f} | "
+            f"{r['speedup_vs_reference']:.1f} | {r['cpu_us_per_chain_step']:.0f} | "
+            f"{r['compile_s']:.1f} | {r['peak_rss_mib']:.0f} | {r['load']:.1f} |"
         )
     if best:
         lines += ["", f"Best: {best['chain_steps_per_s']:.0f} chain-steps/s at "
