@@ -48,8 +48,9 @@ Method (branch-free, fixed iteration counts, vmappable over paths of equal P):
    smallest of the chunk's cells at a level, ``_trials``), accepted when every cell
    keeps its own limits at the speeds it actually sees (closed-form position at which
    the S-curve passes a speed, ``scurve_pos``; ``_admits``). ``_chunk_merge``: on those
-   node speeds, a dynamic programme picks the fastest split into single cells (one
-   spline each) and chunks of 2..MERGE cells (one spline each, same trials and check).
+   node speeds, and on the original passes' ones (the faster plan is kept), a dynamic
+   programme picks the fastest split into single cells (one spline each) and chunks of
+   2..MERGE cells (one spline each, same trials and check).
    ``rounds`` (default 0) adds greedy merge rounds (``_merge_scan``: limits of the
    merged cells at the top speed) with node speeds recomputed on the groups. The result
    is kept only when it fits and is faster than the original plan on the unsplit cells,
@@ -756,9 +757,10 @@ def _original(breaks, cl: CellLimits, stops, w0, lims: tuple, params: MSRSParams
 
 def _improved(breaks, cl: CellLimits, stops, w0, rounds: int, lims: tuple,
               params: MSRSParams) -> _Plan:
-    """Improved MSRS on cells cl: the chunk merge (``_chunk_merge``) on the node speeds
-    of ``chunk_speeds``, then ``rounds`` greedy rounds; the fastest plan that fits (the
-    caller compares it with the original plan)."""
+    """Improved MSRS on cells cl: the faster chunk merge (``_chunk_merge``) on the node
+    speeds of the original passes and of ``chunk_speeds`` (on the latter a single cell
+    need not fit, and the merge may find no plan), then ``rounds`` greedy rounds; the
+    caller compares the result with the original plan."""
     grid = speed_grid(cl.V)
     tab = speed_table(cl.B, grid, lims, params.cjc)  # (P, K)
     ncap = _node_caps(cl, stops, w0, params)
@@ -784,10 +786,12 @@ def _improved(breaks, cl: CellLimits, stops, w0, rounds: int, lims: tuple,
     inner = jnp.concatenate([~stops[1:-1], jnp.zeros((1,), bool)])  # (P,): node i+1
     up = _chunks(tab, cl, inner, True, False, MERGE)
     dn = _chunks(tab, cl, inner, False, True, MERGE)
-    w2 = chunk_speeds(w, up, dn, grid, ncap, w0)
-    b2 = _plan_of(w2, cl, breaks, lims, params.cjc, tab, levels=lev)
-    b2 = b2._replace(pk=b2.pk._replace(time=jnp.where(b2.pk.fits, b2.pk.time, BIG)))
-    run = _run_plan(b2, cl, tab, grid, breaks, ncap, stops, up, dn)
+    runs = []
+    for ws in (w, chunk_speeds(w, up, dn, grid, ncap, w0)):  # on w every single cell fits
+        b = _plan_of(ws, cl, breaks, lims, params.cjc, tab, levels=lev)
+        b = b._replace(pk=b.pk._replace(time=jnp.where(b.pk.fits, b.pk.time, BIG)))
+        runs.append(_run_plan(b, cl, tab, grid, breaks, ncap, stops, up, dn))
+    run = _select(runs[1][0].fits & (runs[1][0].time < runs[0][0].time), runs[1], runs[0])
     state = (*run, run[0])
     for _ in range(rounds):  # unrolled: rounds is small and static
         state = one_round(state)
