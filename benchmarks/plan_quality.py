@@ -40,6 +40,9 @@ def main() -> int:
     ap.add_argument("--methods", type=str, default=",".join(METHODS))
     ap.add_argument("--baseline-seeds", type=int, default=None,
                     help="seeds of the random / greedy baselines (default: --seeds)")
+    ap.add_argument("--from-log", type=str, default=None,
+                    help="rebuild the tables from the rows a run printed (e.g. a run stopped "
+                         "early) instead of planning")
     ap.add_argument("--tag", type=str, default="",
                     help="write plan_quality.TAG.{csv,md,png} (keeps the default tables)")
     a = ap.parse_args()
@@ -63,7 +66,13 @@ def main() -> int:
     scenes = a.scenes.split(",") if a.scenes else SCENES
     methods = a.methods.split(",")
     rows = []
-    for name in scenes:
+    if a.from_log:
+        import ast
+
+        lines = Path(a.from_log).read_text().splitlines()
+        rows = [ast.literal_eval(x) for x in lines if x.startswith("{'scene'")]
+        scenes = [x for x in scenes if any(r["scene"] == x for r in rows)]
+    for name in [] if a.from_log else scenes:
         scene = load_scene(ROOT / "configs" / "scenes" / f"{name}.toml")
         n_steps = steps or scene.planner.steps or DEFAULT_STEPS
         for method in methods:
