@@ -54,13 +54,11 @@ def one(chains: int, steps: int, reps: int) -> dict:
                         aux0=ken.empty_cache(st, arr))
     devices = anneal.shard_devices(chains)
     if devices > 1:  # as anneal.run(shard=True): each device runs its share of the chains
-        import numpy as np
-        from jax.sharding import Mesh
+        from jaxdex.kernels.devices import local_mesh
 
         from jaxdex.sharding import shard_chains
 
-        mesh = Mesh(np.asarray(jax.local_devices()[:devices]), (anneal.SHARD_AXIS,))
-        state = shard_chains(state, mesh)
+        state = shard_chains(state, local_mesh(devices, anneal.SHARD_AXIS))
     jax.block_until_ready(state)
     init_s = time.perf_counter() - t0
     kw = dict(energy_fn=fn, n_symbols=st.n_symbols, devices=devices)

@@ -21,6 +21,8 @@ import numpy as np
 from jax.sharding import AxisType, Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from jaxdex.kernels.devices import dividing_devices
+
 AXIS = "chains"
 
 
@@ -30,10 +32,7 @@ def chain_mesh(n_chains: int | None = None, devices: Sequence[Any] | None = None
     With ``n_chains``, uses the first d devices for the largest d dividing n_chains.
     """
     devs = list(jax.local_devices() if devices is None else devices)
-    d = len(devs)
-    if n_chains is not None:
-        while d > 1 and n_chains % d:
-            d -= 1
+    d = len(devs) if n_chains is None else dividing_devices(n_chains, len(devs))
     # Auto axis: shardings propagate through the engine's jit (GSPMD) instead of being
     # part of array types, so the engine code needs no sharding annotations.
     return jax.make_mesh((d,), (AXIS,), axis_types=(AxisType.Auto,), devices=devs[:d])

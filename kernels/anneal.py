@@ -75,10 +75,10 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 from jax.tree_util import Partial
 from jaxdex.kernels import schedules as sch
+from jaxdex.kernels.devices import dividing_devices, local_mesh
 
 Array = Any
 MODES = ("single", "chains", "tempering", "random", "greedy")
@@ -520,7 +520,7 @@ def _chunk_jit(key, state, params, energy_fn, max_steps, *, n_symbols, mode, rep
               steps=steps)
     if devices == 1:
         return _chunk(key, state, params, energy_fn, max_steps, **kw)
-    mesh = Mesh(np.asarray(jax.local_devices()[:devices]), (SHARD_AXIS,))
+    mesh = local_mesh(devices, SHARD_AXIS)
     per = P(SHARD_AXIS)
     f = jax.shard_map(
         partial(_chunk, **kw, axis=SHARD_AXIS), mesh=mesh,
@@ -561,12 +561,7 @@ def run_chunk(
 def shard_devices(n_chains: int, mode: str = "chains") -> int:
     """How many local devices a sharded run uses: the most (<= the local count) that
     divide ``n_chains``; 1 in tempering mode (its swaps pair chains across devices)."""
-    if mode == "tempering":
-        return 1
-    d = jax.local_device_count()
-    while d > 1 and n_chains % d:
-        d -= 1
-    return d
+    return 1 if mode == "tempering" else dividing_devices(n_chains)
 
 
 _COMPILED: dict = {}
@@ -670,10 +665,9 @@ def run(
     if shard:
         from jaxdex.sharding import chain_mesh, shard_chains
 
-        static["devices"] = shard_devices(n_chains, mode)
-        mesh = chain_mesh(n_chains) if static["devices"] == 1 else None
-        if mesh is None:
-            mesh = Mesh(np.asarray(jax.local_devices()[: static["devices"]]), (SHARD_AXIS,))
+        d = static["devices"] = shard_devices(n_chains, mode)
+        # one device per share (shard_map); tempering: GSPMD over the chain mesh
+        mesh = local_mesh(d, SHARD_AXIS) if d > 1 else chain_mesh(n_chains)
         state = shard_chains(state, mesh)
     max_steps = jnp.asarray(n_steps, jnp.int32)
     compiled, compile_s = _compiled_chunk(k_run, state, params, fn, max_steps, static)

@@ -92,10 +92,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import lax
-from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
+from jaxdex.kernels.devices import local_mesh
 
 
 class RelaxedParams(NamedTuple):
@@ -432,7 +431,7 @@ def solve_relaxed(
         per = max(tile, 1)
         n = -(-B // (devices * per)) * devices * per
         args = jax.tree.map(lambda a: _pad_rows(a, n), args)
-        mesh = Mesh(np.asarray(jax.local_devices()[:devices]), ("batch",))
+        mesh = local_mesh(devices, "batch")
         solve = jax.shard_map(solve, mesh=mesh, in_specs=P("batch"), out_specs=P("batch"),
                               check_vma=False)
     out = jax.tree.map(lambda a: a[:B], solve(args))
