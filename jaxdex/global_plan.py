@@ -15,8 +15,9 @@ agent, an index into a candidate set of body-frame contact points on the object 
   their workspaces, clear of each other (``margin``) and of obstacles, the object clear of
   obstacles (and not touching them before the last phase), and an exact Clarabel SOC force
   solve (:func:`solve_soc`, the problem of ``jaxdex.force.solve_exact(cone="soc")`` with a
-  vectorised set-up) of the agents plus the pseudo-agents finds equilibrium with every
-  friction coefficient scaled by ``mu_margin`` (0.9); placing ends, and lifting starts,
+  vectorised set-up) of the agents plus the pseudo-agents finds equilibrium with the
+  fingertips' mu scaled by ``mu_margin`` (0.9) less a ``slip_reserve`` and the obstacles'
+  by ``pseudo_mu_margin`` (0.5); placing ends, and lifting starts,
   with a static phase at the touching pose where the agents alone hold the object;
 - annealed motion (second search stage, only when the search with carried edges finds
   no plan): where carrying the grasp along a lattice move toward the goal fails, the
@@ -33,9 +34,9 @@ agent, an index into a candidate set of body-frame contact points on the object 
   the fingertip retreats along its normal, travels around the object on a path pushed out
   to a clearance (checked densely against the object, obstacles, the other fingertips and
   its workspace) and lands on a candidate contact; the new contact set must
-  be in equilibrium again. A static unload phase (fingertip still at its contact, already
-  released) comes first and a static touch phase (at the landing point, still released)
-  before the place phase, so forces change only while nothing moves.
+  be in equilibrium again. Static phases first unload the fingertip (in contact, f_min)
+  and release it at its contact, and at the landing point touch (released), place (in
+  contact, f_min) and load it, so forces change only while nothing moves.
 
 Cost = motion length (|dp| + L |dtheta|, L the object's bounding radius) + ``w_energy`` *
 Kf * sum of contact force magnitudes over the edge's phases + ``w_reloc`` * Krel per
@@ -73,6 +74,7 @@ from jaxdex.scene import quat_to_matrix as quat_matrix
 
 POSE_DECIMALS = 7  # node keys: positions rounded to 0.1 um, quaternions to 1e-7
 TOUCH_TOL = 1e-6  # m: an object feature point this close to a plane touches it
+LIGHT_WEIGHT = 100.0  # objective weight of a fingertip unloading before release / after landing
 
 
 # ----------------------------------------------------------------------------- rotations
@@ -194,14 +196,25 @@ class GlobalOptions:
     mu_margin: friction margin of the exact force solves: every contact of a state (all
     resting: agents and pseudo-agents) uses mu * mu_margin (``jaxdex.problem.MU_MARGIN``,
     as the local planner's rolling / resting contacts), so planned forces keep a slip
-    margin; load_transfer: load changes happen in static phases (nothing moves, so they
-    take no time once timed) between two equilibria: a place edge ends, and a lift edge
-    starts, with a phase at the touching pose in which the agents alone hold the object,
-    so the grip is never lighter than the air needs while the object is off the surface;
-    a relocation starts with an unload phase (the fingertip still at its contact, released:
-    the other contacts hold) and lands through a touch phase (at the landing point, still
-    released) before the place phase loads it, so no force vanishes or appears while a
-    fingertip moves.
+    margin; pseudo_mu_margin (0.5; None = mu_margin): the margin of the obstacle contacts,
+    which are passive: their force is whatever the fingertips' errors leave, so a wall
+    hold planned at 0.9 mu slipped in the physics check (planar_wall, session 4: 0/10);
+    slip_reserve (0.1 N): every fingertip contact also keeps |f_t| <= mu' f_n - reserve,
+    an absolute reserve for the check's position-driven tips, whose tangential force is
+    the planned one plus kt (c - x) (kt = 300 N/m: 0.3 mm of tracking error is 0.09 N,
+    the whole friction of a lightly pressed tip; planar_wall failed after its last lift,
+    a 0.12 N pinch at 0.87 mu); load_transfer: load changes happen in static phases
+    (nothing moves; ``jaxdex.timing`` gives each a dwell) between two equilibria: a
+    place edge ends, and a lift edge starts, with a phase at the touching pose in which
+    the agents alone hold the object, so the grip is never lighter than the air needs
+    while the object is off the surface;
+    a relocation starts with an unload phase (the fingertip still in contact, passing its
+    load to the others down to f_min: :meth:`GlobalPlanner.evaluate` ``light``), then a
+    release phase at the contact (the other contacts hold), and lands through a touch
+    phase (at the landing point, still released), a place phase (in contact, f_min) and
+    a load phase (its share), so no force vanishes or appears while a fingertip moves and
+    a release or landing changes a force by at most f_min; ``jaxdex.timing`` gives each of
+    these static load changes a dwell.
     stability: every state must also be a stable hold (:func:`hold_stiffness`): the
     smallest stiffness of the motions that the sticking contacts leave free (rotation
     about the line through two contacts, about a single contact) must be at least
@@ -230,6 +243,8 @@ class GlobalOptions:
     anneal_steps: int = 300
     anneal_phases: int | None = 8
     mu_margin: float = MU_MARGIN
+    pseudo_mu_margin: float | None = 0.5
+    slip_reserve: float = 0.1
     load_transfer: bool = True
     anneal_batch: bool = True
     anneal_bucket: int = 4
@@ -441,11 +456,16 @@ class _Forces:
 
 
 def solve_soc(points: np.ndarray, normals: np.ndarray, mu: np.ndarray, f_min: np.ndarray,
-              wrench: np.ndarray, com: np.ndarray, planar: bool = False) -> _Forces:
+              wrench: np.ndarray, com: np.ndarray, planar: bool = False,
+              weights: np.ndarray | None = None,
+              reserve: np.ndarray | None = None) -> _Forces:
     """Minimum sum of force magnitudes holding the object (exact friction cones, Clarabel).
 
     points, normals (m, 3) world (normals unit, into the object); mu, f_min (m,); wrench
-    (6,) external [force, torque about com]; planar: forces stay in z = 0. The same problem
+    (6,) external [force, torque about com]; planar: forces stay in z = 0; weights (m,)
+    of the magnitudes in the objective (default 1; a large weight makes that contact
+    carry as little as the others allow, e.g. a fingertip about to release); reserve (m,)
+    N of friction kept in hand: |f_t| <= mu f_n - reserve (default 0). The problem
     as ``jaxdex.force.solve_exact(cone="soc")``, set up with vectorised numpy (that one
     spends most of its time in Python set-up; the search solves thousands of states).
     """
@@ -488,7 +508,7 @@ def solve_soc(points: np.ndarray, normals: np.ndarray, mu: np.ndarray, f_min: np
         A[1, 3 * i: 3 * i + 3] = -T1[i]
         A[2, 3 * i: 3 * i + 3] = -T2[i]
         rows.append(A)
-        b.append(np.zeros(3))
+        b.append(np.array([0.0 if reserve is None else -float(reserve[i]), 0.0, 0.0]))
         cones.append(clarabel.SecondOrderConeT(3))
     for i in range(m):
         A = np.zeros((4, nv))
@@ -498,7 +518,8 @@ def solve_soc(points: np.ndarray, normals: np.ndarray, mu: np.ndarray, f_min: np
         b.append(np.zeros(4))
         cones.append(clarabel.SecondOrderConeT(4))
     A = sparse.csc_matrix(np.concatenate(rows))
-    q = np.concatenate([np.zeros(3 * m), np.ones(m)])
+    q = np.concatenate([np.zeros(3 * m), np.ones(m) if weights is None
+                        else np.asarray(weights, float).reshape(m)])
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     sol = clarabel.DefaultSolver(sparse.csc_matrix((nv, nv)), q, A, np.concatenate(b), cones,
@@ -741,12 +762,16 @@ class GlobalPlanner:
         return ""
 
     def evaluate(self, pose: Pose, contacts: tuple, active: tuple | None = None,
-                 centers: np.ndarray | None = None, pseudo: bool = True) -> _Eval:
+                 centers: np.ndarray | None = None, pseudo: bool = True,
+                 light: int = -1) -> _Eval:
         """Geometry and exact equilibrium of a static state (cached); ``pseudo`` False:
-        the agents alone hold the object (obstacle contacts carry no load)."""
+        the agents alone hold the object (obstacle contacts carry no load); ``light``:
+        an agent that stays in contact but carries as little as the others allow (weight
+        ``LIGHT_WEIGHT`` in the force objective: the state just before it releases, or
+        just after it lands)."""
         act = np.ones(self.k, bool) if active is None else np.asarray(active, bool)
         key = (pose.key(), tuple(contacts), tuple(act.tolist()),
-               None if centers is None else np.round(centers, 9).tobytes(), pseudo)
+               None if centers is None else np.round(centers, 9).tobytes(), pseudo, light)
         if key in self._cache:
             return self._cache[key]
         p, n, c = self.agent_world(pose, contacts)
@@ -762,11 +787,20 @@ class GlobalPlanner:
             ai = np.nonzero(act)[0]
             P = np.concatenate([p[ai], np.array([q["point"] for q in ps]).reshape(-1, 3)])
             N = np.concatenate([n[ai], np.array([q["normal"] for q in ps]).reshape(-1, 3)])
-            mu = self.opt.mu_margin * np.concatenate([self.mu[ai], [q["mu"] for q in ps]])
+            pm = self.opt.mu_margin if self.opt.pseudo_mu_margin is None \
+                else self.opt.pseudo_mu_margin
+            mu = np.concatenate([self.opt.mu_margin * self.mu[ai],
+                                 [pm * q["mu"] for q in ps]])
             fmin = np.concatenate([self.f_min[ai], np.zeros(len(ps))])
             com = pose.world(self.com_body)
             self.stats["force_solves"] += 1
-            r = solve_soc(P, N, mu, fmin, self.wrench, com, planar=self.dim == 2)
+            wts = None
+            if light >= 0:
+                wts = np.ones(len(P))
+                wts[: len(ai)][ai == light] = LIGHT_WEIGHT
+            res = np.concatenate([np.full(len(ai), self.opt.slip_reserve), np.zeros(len(ps))])
+            r = solve_soc(P, N, mu, fmin, self.wrench, com, planar=self.dim == 2, weights=wts,
+                          reserve=res)
             F = np.zeros((k, 3))
             oc = []
             if r.feasible:
@@ -1117,18 +1151,32 @@ class GlobalPlanner:
                 found += 1
                 landed.append(self.cand[c])
                 phases = []
+                lt = self.opt.load_transfer
+                if lt:  # unload: still in contact, the fingertip passes its load to the
+                    # others and keeps only what they cannot take (f_min), so the release
+                    # after it drops at most f_min (a check drives a releasing tip's
+                    # force to zero over the whole segment that ends in the release)
+                    off = self.evaluate(pose, contacts, light=i)
+                    if not off.ok:
+                        continue
+                    phases.append(self._phase(pose, contacts, off, ["0"] * self.k))
                 modes = ["0"] * self.k
                 modes[i] = "release"
-                # unload (fingertip still at its contact, no force: the others take the
-                # load), retreat, travel, approach, touch (at the landing point, no force)
-                stops = [centers[i], *path] if self.opt.load_transfer else path[:-1]
+                # released at its contact (no force: the others hold), retreat, travel,
+                # approach, touch (at the landing point, no force)
+                stops = [centers[i], *path] if lt else path[:-1]
                 for w in stops:  # the path check covered the travelling fingertip
                     cc = centers.copy()
                     cc[i] = w
                     phases.append(self._phase(pose, contacts, hold, modes, act, cc))
                 modes = ["0"] * self.k
                 modes[i] = "place"
-                phases.append(self._phase(pose, new, land, modes))
+                on = self.evaluate(pose, new, light=i) if lt else land
+                if not on.ok:
+                    continue
+                phases.append(self._phase(pose, new, on, modes))  # lands with f_min
+                if lt:  # load: the landed fingertip takes its share (nothing moves)
+                    phases.append(self._phase(pose, new, land, ["0"] * self.k))
                 length = float(sum(np.linalg.norm(np.diff(np.stack(path), axis=0), axis=1)))
                 energy = self.Kf * sum(ph["total"] for ph in phases)
                 cost = self.opt.w_reloc * self.Krel + 0.01 * length + self.opt.w_energy * energy

@@ -26,6 +26,14 @@ jerk <= 3 m/s^3; the object turns at most 0.03 / L rad/s. Scenes cannot override
 A ``lead`` (default 0.1 s) at the start and a ``hold`` (0.3 s) at the end keep the
 start and final states, so a physics check also sees the grasp settle and hold.
 
+Static load changes: a phase that repeats the previous phase's configuration (same
+corner) but changes the load (a contact force by more than 1e-6 N, or an agent's
+``in_contact``: the global planner's touch / unload / load-transfer phases) gets a
+``dwell`` (default 0.25 s) in which nothing moves and the ``phase`` column ramps from
+j - 1 to j, so a check that interpolates the planned forces by phase moves the load over
+the dwell instead of in one step. The MSRS clock stops during dwells; a repeated phase
+with the same load takes no time.
+
 ``trajectory.csv`` (``write_trajectory_csv``): header ``t, <agent>_x, <agent>_y,
 <agent>_z, ..., object_x, object_y, object_z, object_qw, object_qx, object_qy,
 object_qz, phase``; ``phase`` (an extra last column) is the fractional plan phase
@@ -60,6 +68,7 @@ class TimingLimits(NamedTuple):
     jmax: float = 3.0
     lead: float = 0.1
     hold: float = 0.3
+    dwell: float = 0.25
 
 
 DEFAULT_LIMITS = TimingLimits()
@@ -124,8 +133,8 @@ def object_length(obj: Mapping) -> float:
 
 
 def plan_arrays(plan: Mapping, where: str = "plan.json") -> dict[str, Any]:
-    """names (k,), centres (P, k, 3), position (P, 3), quaternion (P, 4), in_contact (P, k)
-    and radii (k,) from plan.json."""
+    """names (k,), centres (P, k, 3), position (P, 3), quaternion (P, 4), in_contact (P, k),
+    radii (k,) and forces (P, k, 3) (0 where null or absent) from plan.json."""
     try:
         phases = plan["phases"]
         names = [str(a["name"]) for a in phases[0]["agents"]]
@@ -137,11 +146,13 @@ def plan_arrays(plan: Mapping, where: str = "plan.json") -> dict[str, Any]:
         inc = np.array([[bool(a.get("in_contact", False)) for a in ph["agents"]]
                         for ph in phases])
         radii = np.array([float(a.get("radius") or 0.0) for a in phases[0]["agents"]])
+        force = np.array([[[0.0 if v is None else v for v in (a.get("force") or [0.0] * 3)]
+                           for a in ph["agents"]] for ph in phases], float)
     except (KeyError, TypeError, IndexError, ValueError) as exc:
         raise user_error(where, "phases", type(exc).__name__,
                          "phases with object_pose and agents[].fingertip_center") from None
     if (pos.ndim != 2 or pos.shape[1] != 3 or quat.shape != (len(pos), 4) or cen.ndim != 3
-            or inc.shape != cen.shape[:2]):
+            or inc.shape != cen.shape[:2] or force.shape != cen.shape):
         raise user_error(where, "phases", f"{len(phases)} phases", "consistent 3D phases")
     if not np.all(np.isfinite(pos)) or not np.all(np.isfinite(quat)):
         raise user_error(where, "phases[].object_pose", "non-finite", "finite poses")
@@ -159,7 +170,8 @@ def plan_arrays(plan: Mapping, where: str = "plan.json") -> dict[str, Any]:
         idx[: np.argmax(ok)] = np.argmax(ok)
         cen[:, i] = c[idx]
     return {"names": names, "centres": cen, "position": pos, "quaternion": quat,
-            "in_contact": inc, "radii": radii}
+            "in_contact": inc, "radii": radii,
+            "forces": np.where(np.isfinite(force), force, 0.0)}
 
 
 # ----------------------------------------------------------------------------- offset surface
@@ -193,11 +205,12 @@ class TimedPlan:
 
     traj: the msrs Trajectory of the stacked polyline (None when nothing moves);
     corners (U, d) distinct corner points, corner_lam (U,), corner_phase (U,) the last plan
-    phase at each corner; phase_times (P,) when each plan phase is reached (lead included);
-    duration = lead + MSRS duration + hold. Object-frame tip motion: body (U, k, 3)
-    object-frame centres and dist (U, k) their signed distances to the object at the
-    corners, on_surface (max(U - 1, 0), k) tips in contact at both ends of a segment,
-    obj the plan.json object (shape and size keys).
+    phase at each corner; phase_times (P,) when each plan phase is reached (lead and dwells
+    included); dwell_phase (W,) the static load-change phases, dwell_start (W,) when their
+    dwell starts (lead included); duration = lead + MSRS duration + dwells + hold.
+    Object-frame tip motion: body (U, k, 3) object-frame centres and dist (U, k) their
+    signed distances to the object at the corners, on_surface (max(U - 1, 0), k) tips in
+    contact at both ends of a segment, obj the plan.json object (shape and size keys).
     """
 
     names: list[str]
@@ -214,16 +227,36 @@ class TimedPlan:
     dist: np.ndarray
     on_surface: np.ndarray
     obj: Mapping
+    dwell_phase: np.ndarray
+    dwell_start: np.ndarray
+
+    @property
+    def dwell_time(self) -> float:
+        return self.limits.dwell * len(self.dwell_phase)
 
     @property
     def duration(self) -> float:
-        return self.limits.lead + self.motion_time + self.limits.hold
+        return self.limits.lead + self.motion_time + self.dwell_time + self.limits.hold
+
+    def _clock(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """MSRS time (S,) at real times t (S,) (stopped in dwells) and the phase (S,) of a
+        time inside a dwell (NaN outside)."""
+        D = self.limits.dwell
+        inside = (t[:, None] - self.dwell_start[None]) / D if D > 0 else np.zeros((len(t), 0))
+        passed = np.clip(inside, 0.0, 1.0).sum(axis=1) * D
+        tm = np.clip(t - self.limits.lead - passed, 0.0, self.motion_time)
+        hit = (inside >= 0.0) & (inside < 1.0)
+        w = np.argmax(hit, axis=1) if hit.size else np.zeros(len(t), int)
+        frac = inside[np.arange(len(t)), w] if hit.size else np.zeros(len(t))
+        ph = np.where(hit.any(axis=1), self.dwell_phase[w] - 1 + frac, np.nan) \
+            if hit.size else np.full(len(t), np.nan)
+        return tm, ph
 
     def sample(self, t: Any) -> dict[str, np.ndarray]:
         """centres (S, k, 3), position (S, 3), quaternion (S, 4), phase (S,) at times t (S,)."""
         t = np.atleast_1d(np.asarray(t, float))
         k = len(self.names)
-        tm = np.clip(t - self.limits.lead, 0.0, self.motion_time)
+        tm, dwell_ph = self._clock(t)
         if self.traj is None:
             q = np.broadcast_to(self.corners[0], (len(t), self.corners.shape[1]))
             lam = np.zeros(len(t))
@@ -251,6 +284,7 @@ class TimedPlan:
             cb = onto_offset(self.obj, cb[on], dist[on])
             row = np.nonzero(on)[0]
             cen[on] = pos[row] + quat_rotate(quat[row], cb)
+        phase = np.where(np.isfinite(dwell_ph), dwell_ph, phase)
         return {"centres": cen, "position": pos, "quaternion": quat,
                 "phase": phase.astype(float)}
 
@@ -260,7 +294,7 @@ def _limits(limits: TimingLimits | Mapping | None) -> TimingLimits:
         return DEFAULT_LIMITS
     lim = limits if isinstance(limits, TimingLimits) else DEFAULT_LIMITS._replace(**dict(limits))
     for key, v in lim._asdict().items():
-        lo_ok = v >= 0 if key in ("lead", "hold") else v > 0
+        lo_ok = v >= 0 if key in ("lead", "hold", "dwell") else v > 0
         if not (isinstance(v, (int, float)) and math.isfinite(v) and lo_ok):
             raise user_error("timing", key, v, "a positive finite number")
     return lim
@@ -297,9 +331,18 @@ def time_plan(plan: Mapping, *, limits: TimingLimits | Mapping | None = None,
     else:
         clam = np.zeros(1)
         ctime = np.zeros(1)
+    fr = arr["forces"]
+    change = np.zeros(P, bool)  # static phases that change the load get a dwell
+    change[1:] = (np.any(arr["in_contact"][1:] != arr["in_contact"][:-1], axis=1)
+                  | (np.abs(fr[1:] - fr[:-1]).max(axis=(1, 2), initial=0.0) > 1e-6))
+    change[keep] = False
     ptimes = np.empty(P)
     for u, (a, b) in enumerate(zip(keep, last, strict=True)):
         ptimes[a: b + 1] = ctime[u] + lim.lead
+    waits = np.cumsum(change * lim.dwell)
+    dwell_phase = np.nonzero(change)[0]
+    ptimes = ptimes + waits
+    dwell_start = ptimes[dwell_phase] - lim.dwell
     obj = dict(plan.get("object") or {})
     inv = quat[:, None] * np.array([1.0, -1.0, -1.0, -1.0])
     body = quat_rotate(inv, cen - pos[:, None])  # (P, k, 3) object-frame centres
@@ -311,7 +354,8 @@ def time_plan(plan: Mapping, *, limits: TimingLimits | Mapping | None = None,
         inc = arr["in_contact"] & (arr["radii"] > 0)
     on = inc[last[:-1]] & inc[keep[1:]]
     return TimedPlan(arr["names"], traj, corners, clam, keep.astype(float), last.astype(float),
-                     quat[keep], ptimes, lim, motion, body[keep], dist[keep], on, obj)
+                     quat[keep], ptimes, lim, motion, body[keep], dist[keep], on, obj,
+                     dwell_phase, dwell_start)
 
 
 def _times_at(traj: msrs.Trajectory, lam: np.ndarray) -> np.ndarray:
@@ -333,6 +377,7 @@ def timing_summary(tp: TimedPlan) -> dict:
     """JSON-ready summary for summary.json: MSRS duration (motion only), trajectory
     duration (lead and hold included), phase times and limits."""
     return {"msrs_duration": tp.motion_time, "trajectory_duration": tp.duration,
+            "dwell_duration": tp.dwell_time, "dwell_phases": [int(j) for j in tp.dwell_phase],
             "phase_times": [float(x) for x in tp.phase_times], "limits": tp.limits._asdict(),
             "mode": None if tp.traj is None else tp.traj.mode}
 

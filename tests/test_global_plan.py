@@ -151,7 +151,9 @@ def _in_margin_cone(f, n, mu, margin=0.9, tol=1e-7):
 def _check_margin_and_transfers(d: dict) -> None:
     """Forces inside 0.9 mu (the friction margin) for agents and obstacle contacts; load
     changes only in static phases: an agent's contact flag changes only while nothing moves,
-    and a moving object has no obstacle load at either end of the phase."""
+    and a moving object has no obstacle load at either end of the phase; a fingertip
+    releases, and lands, carrying only the minimum (f_min with the slip reserve: a check
+    drops a releasing tip's force over the whole segment that ends in the release)."""
     ph = d["phases"]
     for p in ph:
         for a in p["agents"]:
@@ -168,6 +170,9 @@ def _check_margin_and_transfers(d: dict) -> None:
             if x["in_contact"] != y["in_contact"]:
                 assert not moved_obj
                 assert np.allclose(x["fingertip_center"], y["fingertip_center"], atol=1e-12)
+                on = x if x["in_contact"] else y
+                light = max(on["f_min"], G.GlobalOptions.slip_reserve / (0.9 * on["mu"]))
+                assert np.linalg.norm(on["force"]) <= 1.5 * light + 1e-6
         if moved_obj:
             for p in (a, b):
                 assert all(np.linalg.norm(c["force"]) < 1e-9 for c in p["obstacle_contacts"])
@@ -352,7 +357,8 @@ def test_hold_stiffness_against_the_potential():
 def test_three_fingertip_gait_has_only_unstable_holds():
     """Session 3's relocation_gait (no "top" fingertip): every relocation was held by the
     bottom fingertip and one side fingertip, a line below the centre of mass. With stable
-    holds required the planner reports it unsolvable; without (stability < 0) it plans."""
+    holds required the planner reports it unsolvable; without (stability < 0, and no slip
+    reserve: the session-3 planner) it plans."""
     import tomllib
 
     from jaxdex.scene import parse_scene
@@ -362,8 +368,42 @@ def test_three_fingertip_gait_has_only_unstable_holds():
     scene = parse_scene(data, "three")
     got = G.plan(scene, seed=0, anneal_edges=0)
     assert not got.feasible and got.stats.get("unstable", 0) > 0
-    old = G.plan(scene, seed=0, anneal_edges=0, stability=-1.0)
+    old = G.plan(scene, seed=0, anneal_edges=0, stability=-1.0, slip_reserve=0.0)
     assert old.feasible and old.relocations
+
+
+def test_soc_weights_and_slip_reserve():
+    """Weights pick the split the objective leaves free (a heavy weight keeps a contact at
+    f_min); a slip reserve r demands |f_t| <= mu f_n - r (closed forms)."""
+    P = np.array([[-0.02, 0.0, -0.02], [0.02, 0.0, -0.02], [0.0, 0.0, -0.02]])
+    N = np.tile([0.0, 0.0, 1.0], (3, 1))
+    w = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0])
+    got = G.solve_soc(P, N, [0.5] * 3, [0.1] * 3, w, np.zeros(3), weights=[1.0, 1.0, 100.0])
+    assert got.feasible
+    assert np.allclose(got.forces[:, 2], [0.45, 0.45, 0.1], atol=1e-5)
+    # one contact under the com takes f = (-1, 0, 10): |f_t| = 1 <= 0.5 * 10 - r iff r <= 4
+    f = np.array([-1.0, 0.0, 10.0])
+    wrench = np.concatenate([-f, -np.cross(P[2], f)])
+    for r, ok in ((0.0, True), (3.9, True), (4.1, False)):
+        got = G.solve_soc(P[2:], N[2:], [0.5], [0.0], wrench, np.zeros(3), reserve=[r])
+        assert got.feasible is ok
+        if ok:
+            assert np.allclose(got.forces[0], f, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_planar_wall_passes_the_physics_check(tmp_path):
+    """The wall holds: load moved in dwelt static phases (jaxdex.timing), passive wall
+    contacts planned at half their mu, fingertips keep a slip reserve (session 4: 0/10)."""
+    out = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "jaxdex.cli", "plan",
+                        str(SCENES / "planar_wall.toml"), "--out", str(out), "--no-plots",
+                        "--quiet"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    from jaxdex.mjcheck import check_config, check_run
+
+    v = check_run(out, check_config(backend="mujoco", randomise=0))
+    assert v["pass"], v["worlds"][0]
 
 
 @pytest.mark.slow

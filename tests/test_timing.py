@@ -199,3 +199,28 @@ def test_still_plan_and_errors(tmp_path):
         time_plan({"phases": []})
     with pytest.raises(UserError):
         time_plan(_plan([[0, 0, 0.1]] * 2, [_qz(0)] * 2, cen[:2]), limits={"vmax": -1.0})
+
+
+def test_static_load_changes_dwell(rot_plan):
+    """A repeated configuration with a new load (force or in_contact) lasts ``dwell``; the
+    phase column ramps over it, nothing moves; a repeat with the same load takes no time."""
+    plan = copy.deepcopy(rot_plan)
+    last = plan["phases"][-1]
+    plan["phases"].append(copy.deepcopy(last))  # phase 5: same pose, tip 0 pushes harder
+    plan["phases"][-1]["agents"][0]["force"] = [2 * v for v in last["agents"][0]["force"]]
+    plan["phases"].append(copy.deepcopy(plan["phases"][-1]))  # phase 6: tip 1 releases
+    plan["phases"][-1]["agents"][1]["in_contact"] = False
+    base = time_plan(rot_plan)
+    tp = time_plan(plan, limits={"dwell": 0.4})
+    assert list(tp.dwell_phase) == [5, 6]
+    assert tp.motion_time == pytest.approx(base.motion_time)
+    assert tp.duration == pytest.approx(base.duration + 0.8)
+    np.testing.assert_allclose(tp.phase_times[:5], base.phase_times, atol=1e-12)
+    np.testing.assert_allclose(np.diff(tp.phase_times[4:]), [0.4, 0.4], atol=1e-12)
+    t = tp.phase_times[4] + np.array([0.1, 0.2, 0.6])
+    s = tp.sample(t)
+    np.testing.assert_allclose(s["phase"], [4.25, 4.5, 5.5], atol=1e-9)
+    end = tp.sample(tp.phase_times[4:5])
+    np.testing.assert_allclose(s["centres"], np.repeat(end["centres"], 3, axis=0), atol=1e-12)
+    np.testing.assert_allclose(s["position"], np.repeat(end["position"], 3, axis=0), atol=1e-12)
+    assert time_plan(plan, limits={"dwell": 0.0}).duration == pytest.approx(base.duration)
