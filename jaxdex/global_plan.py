@@ -213,13 +213,19 @@ class GlobalOptions:
     release phase at the contact (the other contacts hold), and lands through a touch
     phase (at the landing point, still released), a place phase (in contact, f_min) and
     a load phase (its share), so no force vanishes or appears while a fingertip moves and
-    a release or landing changes a force by at most f_min; ``jaxdex.timing`` gives each of
-    these static load changes a dwell.
+    a release or landing changes a force by as little as the other contacts allow (f_min
+    where they can take the whole load; relocation_gait's off-centre landings keep 0.8 N:
+    the top / bottom pinch cannot resist a push that misses the axis); ``jaxdex.timing``
+    gives each of these static load changes a dwell.
     stability: every state must also be a stable hold (:func:`hold_stiffness`): the
     smallest stiffness of the motions that the sticking contacts leave free (rotation
     about the line through two contacts, about a single contact) must be at least
     ``stability`` * |m g| * L; e.g. a two-finger pinch must pass above the centre of mass
-    by 0.05 L. Negative: off (equilibrium only, the session-3 planner).
+    by 0.05 L. Negative: off (equilibrium only, the session-3 planner). torsion: a top /
+    bottom fingertip pinch on the vertical through the centre of mass (:func:`spin_held`),
+    whose only free motion is the spin about that line (neutral: gravity does no work on
+    it), counts as held: soft fingertips' torsional friction locks the spin (the physics
+    check models it, condim 4, 2 mm patch); no other hold relies on torsion.
     """
 
     rot_step: float | None = None
@@ -250,6 +256,7 @@ class GlobalOptions:
     anneal_bucket: int = 4
     anneal_shared_key: bool = True
     stability: float = 0.05
+    torsion: bool = True
 
 
 @dataclass
@@ -584,6 +591,32 @@ def hold_stiffness(points: np.ndarray, normals: np.ndarray, forces: np.ndarray,
     return float(np.linalg.eigvalsh(Q.T @ H @ Q).min())
 
 
+def spin_held(points: np.ndarray, normals: np.ndarray, com: np.ndarray,
+              force_ext: np.ndarray, tol: float = 1e-6) -> bool:
+    """Whether a hold's only free motion is a spin that gravity cannot drive and soft
+    fingertips' torsional friction resists: all contacts (>= 2) on one line through the
+    centre of mass along the external force, every normal along that line (a top / bottom
+    pinch on a vertical axis through the centre of mass). The spin about that line leaves
+    the potential energy unchanged at every angle (stiffness 0, not negative: nothing has
+    to be resisted at rest), and each contact's torsional friction (up to (2/3) mu a f_n
+    on a patch of radius a, as the physics check's condim-4 fingertips) locks it.
+
+    points, normals (m, 3) world; com (3,); force_ext (3,). tol: m and rad.
+    """
+    P = np.asarray(points, float).reshape(-1, 3)
+    if len(P) < 2:
+        return False
+    g = np.asarray(force_ext, float)
+    if np.linalg.norm(g) < 1e-12:
+        return False
+    a = g / np.linalg.norm(g)
+    r = P - np.asarray(com, float)
+    off = r - np.outer(r @ a, a)  # distance of each contact from the vertical com line
+    par = np.cross(np.asarray(normals, float).reshape(-1, 3), a)
+    return bool(np.all(np.linalg.norm(off, axis=1) < tol)
+                and np.all(np.linalg.norm(par, axis=1) < tol))
+
+
 # ----------------------------------------------------------------------------- the planner
 
 
@@ -814,6 +847,9 @@ class GlobalPlanner:
                 rad = np.concatenate([self.radius[ai], np.zeros(len(ps))])
                 kmin = hold_stiffness(P[on], N[on], r.forces[on], rad[on], com,
                                       self.wrench[:3], planar=self.dim == 2)
+                if (self.opt.torsion and self.dim == 3 and not ps
+                        and spin_held(P[on], N[on], com, self.wrench[:3])):
+                    kmin = math.inf  # soft fingertips' torsional friction holds the spin
                 if kmin < self.opt.stability * float(np.linalg.norm(self.wrench[:3])) * self.L:
                     why = "unstable hold"
                     self.stats["unstable"] = self.stats.get("unstable", 0) + 1
@@ -1153,8 +1189,8 @@ class GlobalPlanner:
                 phases = []
                 lt = self.opt.load_transfer
                 if lt:  # unload: still in contact, the fingertip passes its load to the
-                    # others and keeps only what they cannot take (f_min), so the release
-                    # after it drops at most f_min (a check drives a releasing tip's
+                    # others and keeps only what they cannot take (f_min where they can),
+                    # so the release drops little (a check drives a releasing tip's
                     # force to zero over the whole segment that ends in the release)
                     off = self.evaluate(pose, contacts, light=i)
                     if not off.ok:

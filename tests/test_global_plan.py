@@ -152,8 +152,9 @@ def _check_margin_and_transfers(d: dict) -> None:
     """Forces inside 0.9 mu (the friction margin) for agents and obstacle contacts; load
     changes only in static phases: an agent's contact flag changes only while nothing moves,
     and a moving object has no obstacle load at either end of the phase; a fingertip
-    releases, and lands, carrying only the minimum (f_min with the slip reserve: a check
-    drops a releasing tip's force over the whole segment that ends in the release)."""
+    releases, and lands, carrying no more than in the loaded phase next to it (f_min with
+    the slip reserve where the others can take the load: a check drops a releasing tip's
+    force over the whole segment that ends in the release)."""
     ph = d["phases"]
     for p in ph:
         for a in p["agents"]:
@@ -170,9 +171,12 @@ def _check_margin_and_transfers(d: dict) -> None:
             if x["in_contact"] != y["in_contact"]:
                 assert not moved_obj
                 assert np.allclose(x["fingertip_center"], y["fingertip_center"], atol=1e-12)
-                on = x if x["in_contact"] else y
+                on = x if x["in_contact"] else y  # the unload / place phase
+                loaded = ph[j - 2] if x["in_contact"] else ph[min(j + 1, len(ph) - 1)]
+                f_loaded = next(q["force"] for q in loaded["agents"] if q["name"] == on["name"])
                 light = max(on["f_min"], G.GlobalOptions.slip_reserve / (0.9 * on["mu"]))
-                assert np.linalg.norm(on["force"]) <= 1.5 * light + 1e-6
+                assert np.linalg.norm(on["force"]) <= max(
+                    1.5 * light, np.linalg.norm(f_loaded)) + 1e-6
         if moved_obj:
             for p in (a, b):
                 assert all(np.linalg.norm(c["force"]) < 1e-9 for c in p["obstacle_contacts"])
@@ -355,21 +359,47 @@ def test_hold_stiffness_against_the_potential():
 
 
 def test_three_fingertip_gait_has_only_unstable_holds():
-    """Session 3's relocation_gait (no "top" fingertip): every relocation was held by the
-    bottom fingertip and one side fingertip, a line below the centre of mass. With stable
-    holds required the planner reports it unsolvable; without (stability < 0, and no slip
-    reserve: the session-3 planner) it plans."""
+    """Session 3's relocation_gait (thumb and index on opposite side faces, middle under
+    the box): every relocation was held by the bottom fingertip and one side fingertip, a
+    line below the centre of mass. With stable holds required the planner reports it
+    unsolvable (torsion does not rescue it: the spin is not about the vertical through the
+    centre of mass); without (stability < 0, no slip reserve: the session-3 planner) it
+    plans."""
     import tomllib
 
     from jaxdex.scene import parse_scene
 
     data = tomllib.loads((SCENES / "relocation_gait.toml").read_text())
-    data["agents"] = [a for a in data["agents"] if a["name"] != "top"]
+    index = dict(data["agents"][0], name="index", contact=[-0.04, 0.0, 0.0],
+                 workspace={"shape": "sphere", "center": [-0.05, 0.0, 0.1], "radius": 0.035})
+    data["agents"] = [data["agents"][0], index, data["agents"][1]]  # thumb, index, middle
     scene = parse_scene(data, "three")
     got = G.plan(scene, seed=0, anneal_edges=0)
     assert not got.feasible and got.stats.get("unstable", 0) > 0
     old = G.plan(scene, seed=0, anneal_edges=0, stability=-1.0, slip_reserve=0.0)
     assert old.feasible and old.relocations
+
+
+def test_spin_held_only_on_the_vertical_through_the_com():
+    """Top / bottom pinch on the vertical through the centre of mass: held by torsion; a
+    1 mm offset, a side contact or a tilted normal: not (gravity would drive the spin)."""
+    g = np.array([0.0, 0.0, -0.981])
+    pts = np.array([[0.0, 0.0, 0.025], [0.0, 0.0, -0.025]])
+    nrm = np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 1.0]])
+    assert G.spin_held(pts, nrm, np.zeros(3), g)
+    assert not G.spin_held(pts + [0.001, 0.0, 0.0], nrm, np.zeros(3), g)
+    assert not G.spin_held(pts[:1], nrm[:1], np.zeros(3), g)
+    side = np.array([[0.0, 0.0, -0.025], [0.04, 0.0, 0.0]])
+    assert not G.spin_held(side, [[0, 0, 1.0], [-1.0, 0, 0]], np.zeros(3), g)
+    tilt = nrm.copy()
+    tilt[0] = [0.0, 0.1, -1.0] / np.linalg.norm([0.0, 0.1, -1.0])
+    assert not G.spin_held(pts, tilt, np.zeros(3), g)
+    # the planner: the relocation_gait pinch holds with torsion, not without
+    scene = load_scene(SCENES / "relocation_gait.toml")
+    for torsion in (True, False):
+        gp = G.GlobalPlanner(scene, G.GlobalOptions(torsion=torsion))
+        ev = gp.evaluate(gp.start, (0, 1, 2), (False, True, True))
+        assert ev.ok is torsion, ev.why
 
 
 def test_soc_weights_and_slip_reserve():
