@@ -3,9 +3,10 @@
     .venv/bin/python paper_figs/fig4_relocation.py   # writes paper_figs/fig4_relocation.png
 
 The plan: ``jaxdex.global_plan.plan`` on ``configs/scenes/relocation_gait.toml`` (seed 0),
-a box turned 180 deg by four fingertips in a relocation gait. Panels: the grasp before the
-first relocation, the released fingertip travelling (its path dashed) while the other three
-hold the box, the landing on the new contact, and the next turn carried by the new grasp.
+a box turned 180 deg by three fingertips in a relocation gait (the side fingertip relocates,
+the top / bottom pinch on the rotation axis holds). Panels: the grasp before the first
+relocation, the released fingertip travelling (its path dashed) while the other two hold
+the box, the landing on the new contact, and the next turn carried by the new grasp.
 Forces (exact, Clarabel) as arrows; the box's edges show its orientation.
 """
 
