@@ -1,0 +1,173 @@
+"""Improved MSRS merges: the chunk merge (dynamic programme over chunks of cells, by an
+associative min-plus scan and a pointer-doubling traceback) and the greedy merge rounds."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+from jaxdex.kernels.msrs_law import Plan
+from jaxdex.kernels.msrs_passes import Chunks, admits, trials
+from jaxdex.kernels.msrs_profile import BIG, UNROLL, CellLimits, Limits, table_lookup
+from jaxdex.kernels.msrs_scurve import scurve_dist, scurve_time
+
+
+def _lmin(a: Limits, b: Limits) -> Limits:
+    return Limits(*(jnp.minimum(x, y) for x, y in zip(a, b, strict=True)))
+
+
+def merge_scan(w: Array, cl: CellLimits, tab: Limits, grid: Array, t: Array, stops: Array):
+    """Greedy merging of monotone splines (trial and error).
+
+    A trial merges the next spline into the current group: one spline from the group
+    start speed to the next node speed, accelerating (or decelerating) at once and
+    cruising at the top speed, so the path acceleration no longer returns to zero at the
+    nodes inside the group. Its limits are the smallest *per-cell* limits of the merged
+    cells at the top speed (from the speed tables tab (P, K); every cell of the group
+    sees speeds <= top). Accepted when it fits, stays monotone and is faster, else the
+    next spline starts a new group. Returns the new-group flags (P,) bool.
+    """
+    eps = 1e-12
+    dirs = jnp.sign(w[1:] - w[:-1])
+
+    def body(carry, xs):
+        gL, gV, gd, gt, gws, gdir = carry
+        Li, Vi, h, ti, wa, wb, di, stop = xs
+        nL, nV, md = _lmin(gL, Li), jnp.minimum(gV, Vi), gd + h
+        top = jnp.maximum(gws, wb)
+        L = table_lookup(nL, grid, top)
+        up = wb >= gws
+        mA, mJ = jnp.where(up, L.Au, L.Ad), jnp.where(up, L.Ju, L.Jd)
+        dist = scurve_dist(gws, wb, mA, mJ)
+        tm = scurve_time(jnp.abs(wb - gws), mA, mJ) + jnp.where(
+            top > 0, (md - dist) / jnp.where(top > 0, top, 1.0), 0.0)
+        mono = (di == 0) | (gdir == 0) | (di == gdir)
+        ok = (~stop) & mono & (dist <= md) & (top <= nV) & (tm < (gt + ti) * (1 - eps))
+        sel = lambda a, b: jax.tree.map(lambda x, y: jnp.where(ok, x, y), a, b)  # noqa: E731
+        new = (sel(nL, Li), sel(nV, Vi), sel(md, h), sel(tm, ti), sel(gws, wa),
+               sel(jnp.where(gdir == 0, di, gdir), di))
+        return new, ~ok
+
+    row = lambda i: jax.tree.map(lambda x: x[i], tab)  # noqa: E731
+    first = (row(0), cl.V[0], cl.h[0], t[0], w[0], dirs[0])
+    xs = (jax.tree.map(lambda x: x[1:], tab), cl.V[1:], cl.h[1:], t[1:], w[1:-1], w[2:],
+          dirs[1:], stops[1:-1])
+    _, flags = jax.lax.scan(body, first, xs, unroll=UNROLL)
+    return jnp.concatenate([jnp.ones((1,), bool), flags])
+
+
+def group_cells(flags: Array, w: Array, cl: CellLimits, tab: Limits, lam: Array, ncap: Array,
+           stops: Array):
+    """Reduce cells into group slots (G,) given new-group flags: group length, cap and
+    speed table (the minimum over its cells), start speeds, lambdas, node caps, stops."""
+    G = flags.shape[0]
+    gid = jnp.cumsum(flags) - 1
+    ng = gid[-1] + 1
+    slot = jnp.arange(G)
+    valid = slot < ng
+    h = jnp.where(valid, jax.ops.segment_sum(cl.h, gid, num_segments=G), 0.0)
+    V = jnp.where(valid, jax.ops.segment_min(cl.V, gid, num_segments=G), BIG)
+    gtab = Limits(*(jnp.where(valid[:, None], jax.ops.segment_min(x, gid, num_segments=G), 1.0)
+                    for x in tab))
+    first = jnp.where(valid, jax.ops.segment_min(slot, gid, num_segments=G), G)
+    idx = jnp.minimum(first, G)
+    ext = lambda a, fill: jnp.concatenate([a, jnp.full((1,), fill, a.dtype)])  # noqa: E731
+    gw = jnp.concatenate([ext(w[:-1], 0.0)[idx], jnp.zeros((1,), w.dtype)])
+    glam = jnp.concatenate([ext(lam[:-1], lam[-1])[idx], lam[-1:]])
+    gcap = jnp.concatenate([ext(ncap[:-1], 0.0)[idx], jnp.zeros((1,), w.dtype)])
+    gstop = jnp.concatenate([ext(stops[:-1], True)[idx], jnp.ones((1,), bool)])
+    inner = jnp.minimum(ext(V, BIG), jnp.concatenate([jnp.full((1,), BIG, w.dtype), V]))
+    gcap = jnp.concatenate([gcap[:1], jnp.minimum(gcap[1:], inner[1:])])
+    return gw, CellLimits(V, h, cl.B), gtab, glam, gcap, gstop
+
+
+def _best_split(T: Array) -> Array:
+    """Fastest split of P cells into chunks: T (P, M) time of the chunk of m+1 cells
+    ending at cell i -> choice (P,), the size - 1 of the last chunk of the best split of
+    cells 0..i. The DP state s_i = (best time up to node i, i-1, .., i-M+1) evolves by
+    min-plus products with (M, M) matrices, so the states come from an associative scan
+    (log P depth instead of P sequential steps)."""
+    P, M = T.shape
+    inf = jnp.asarray(jnp.inf, T.dtype)
+    shift = jnp.where(jnp.arange(M)[:, None] == jnp.arange(M)[None, :] + 1, 0.0, inf)
+    mats = jnp.broadcast_to(shift, (P, M, M)).at[:, 0, :].set(T)  # s_{i+1} = mats_i (x) s_i
+
+    def mul(a, b):  # b after a: (b (x) a)[r, c] = min_k b[r, k] + a[k, c]
+        return jnp.min(b[..., :, :, None] + a[..., None, :, :], axis=-2)
+
+    pre = jax.lax.associative_scan(mul, mats)  # (P, M, M): s_{i+1} = pre_i (x) s_0
+    s0 = jnp.full((M,), inf, T.dtype).at[0].set(0.0)
+    states = jnp.concatenate([s0[None], jnp.min(pre[:-1] + s0, axis=-1)])  # (P, M): s_i
+    return jnp.argmin(states + T, axis=-1)
+
+
+def _chunk_starts(choice: Array) -> Array:
+    """Traceback of ``_best_split``: first-cell flags (P,) of the chunks of the best split
+    of all P cells, by pointer doubling (log P gathers instead of a reverse scan)."""
+    P = choice.shape[0]
+    ar = jnp.arange(P)
+    nx = jnp.concatenate([jnp.zeros((1,), ar.dtype), ar - choice])  # node e -> e - size
+    L = max(1, int(P).bit_length())
+    tabs = [nx]
+    for _ in range(L - 1):
+        tabs.append(tabs[-1][tabs[-1]])
+    n = jnp.arange(1, P + 1)
+    x = jnp.full((P,), P, ar.dtype)
+    for k, t in enumerate(tabs):  # x = nx^n (P), the first cells of the chunks
+        x = jnp.where((n >> k) & 1, t[x], x)
+    return jnp.zeros((P + 1,), bool).at[x].set(True)[:P]
+
+
+def chunk_merge(base: Plan, up: Chunks, dn: Chunks, grid: Array):
+    """Improved MSRS: merge chunks of consecutive splines of a plan into one spline.
+
+    A chunk (cells f..i, 2 <= size <= M, no stop inside) gets one spline from w_f to
+    w_{i+1}, accelerating (decelerating) at once and cruising at its top speed, so the
+    path acceleration no longer returns to zero at the nodes inside it. Trial limits
+    (A, J): the smallest of the chunk's cells at a table level (``trials``); valid when
+    every cell keeps its *own* limits at the speeds it sees (``admits``; decelerating
+    chunks are checked time-reversed). A dynamic programme (lax.scan) then splits the
+    path into single cells (the plan's splines, time BIG where they do not fit) and
+    valid chunks with the least total time. up, dn: ``chunk_tables`` tables (accelerating
+    chunks ending at each cell, decelerating ones starting there). Returns new-group
+    flags (P,) and per group slot: peak, limits, time, merged (bool).
+    """
+    P, M = up.H.shape
+    w = base.w
+    ar = jnp.arange(P)
+    ms = jnp.arange(M)
+    f = jnp.maximum(ar[:, None] - ms, 0)  # (P, M) first cell of the chunk of m+1 cells
+    g = lambda a: a[f, ms]  # noqa: E731  the decelerating chunks ending at i
+    ws, we = w[f], jnp.broadcast_to(w[ar + 1][:, None], f.shape)
+    rise = we >= ws
+    lo, top = jnp.minimum(ws, we), jnp.maximum(ws, we)
+    sel = lambda a, b: jnp.where(  # noqa: E731
+        rise.reshape(rise.shape + (1,) * (a.ndim - 2)), a, b)
+    bc = lambda a: jnp.broadcast_to(a[:, None], (P, M) + a.shape[1:])  # noqa: E731
+    ch = Chunks(sel(up.A, g(dn.A)), sel(up.J, g(dn.J)), up.H, up.Vm, up.ok,
+                sel(up.x, g(dn.x)), sel(bc(up.cA), dn.cA[f]), sel(bc(up.cJ), dn.cJ[f]),
+                sel(bc(up.cV), dn.cV[f]))
+    A, J, k = trials(ch, grid, top)  # (P, M, T)
+    lo_, top_ = (jnp.broadcast_to(y[..., None], A.shape) for y in (lo, top))
+    ok = admits(ch, grid, lo_, top_, A, J, k)
+    dist = scurve_dist(lo_, top_, A, J)
+    md = up.H[..., None]
+    T = scurve_time(top_ - lo_, A, J) + jnp.where(
+        top_ > 0, (md - dist) / jnp.where(top_ > 0, top_, 1.0), BIG)
+    T = jnp.where(ok & (dist <= md) & up.ok[..., None], T, BIG)  # (P, M, T)
+    kb = jnp.argmin(T, axis=-1)[..., None]
+    take = lambda a: jnp.take_along_axis(a, kb, -1)[..., 0]  # noqa: E731
+    Tm = take(T).at[:, 0].set(base.pk.time)  # (P, M): chunk of size m+1 ends at i
+    topm = top.at[:, 0].set(base.pk.peak)
+    Am, Jm = take(A).at[:, 0].set(base.pk.lim.Au), take(J).at[:, 0].set(base.pk.lim.Ju)
+
+    choice = _best_split(Tm)  # (P,) chunk size - 1 ending at i
+    start = _chunk_starts(choice)
+    # per group slot: the chunk that starts there ends at the next start - 1
+    gid = jnp.cumsum(start) - 1
+    last = jax.ops.segment_max(ar, gid, num_segments=P)
+    valid = ar <= gid[-1]
+    last = jnp.where(valid, last, 0)
+    mi = choice[last]
+    pick = lambda x: jnp.take_along_axis(x[last], mi[:, None], 1)[:, 0]  # noqa: E731
+    return start, pick(topm), pick(Am), pick(Jm), pick(Tm), (mi > 0) & valid

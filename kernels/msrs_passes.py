@@ -1,0 +1,168 @@
+"""MSRS node speed passes: the original forward / backward passes (one cell per step)
+and the chunk passes of improved MSRS (steps spanning 1..MERGE cells), with the chunk
+tables and the per-cell admission check they share with the chunk merge."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+from jaxdex.kernels.msrs_profile import BIG, UNROLL, CellLimits, Limits, level
+from jaxdex.kernels.msrs_scurve import reach, scurve_pos
+
+LEVELS = (1.0, 0.95, 0.9, 0.85, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1)
+
+
+def node_speeds(h: Array, lim: Limits, top: Array, ncap: Array, w0: Array) -> Array:
+    """Forward (up limits) / backward (down limits) passes: node speeds w (P+1,) with
+    w_0 = min(w0, ncap_0), w_P = 0. lim (P, K): limits of each cell valid at speeds up
+    to top (P, K) (speed levels); a step takes the best level, min(top, reach)."""
+
+    def step(w, xs):
+        hi, Ai, Ji, ui, cap = xs
+        wn = jnp.minimum(cap, jnp.max(jnp.minimum(ui, reach(w, hi[None], Ai, Ji))))
+        return wn, wn
+
+    w_start = jnp.minimum(w0, ncap[0])
+    _, wf = jax.lax.scan(step, w_start, (h, lim.Au, lim.Ju, top, ncap[1:]), unroll=UNROLL)
+    wf = jnp.concatenate([w_start[None], wf])
+    end = jnp.zeros((), h.dtype)
+    _, wb = jax.lax.scan(step, end, (h, lim.Ad, lim.Jd, top, wf[:-1]), reverse=True,
+                         unroll=UNROLL)
+    return jnp.concatenate([wb, end[None]])
+
+
+MERGE = 4  # improved MSRS: most cells in one spline (static)
+
+
+TRIALS = (0, 1, 3, 5, 8, 12)  # trial levels: table levels below a chunk's top (static)
+
+
+class Chunks(NamedTuple):
+    """The chunks of 1..M cells at each cell i (P,) (see ``chunk_tables``)."""
+
+    A: Array  # (P, M, K) smallest cell limits of the chunk at each table level
+    J: Array
+    H: Array  # (P, M) length
+    Vm: Array  # (P, M) smallest cell cap
+    ok: Array  # (P, M) inside the path, no stop or empty cell inside
+    x: Array  # (P, M, M) distance from the slow end to the far side of cell j
+    cA: Array  # (P, M, K) tables of the cell at offset j from i
+    cJ: Array
+    cV: Array  # (P, M) its cap
+
+
+def chunk_tables(tab: Limits, cl: CellLimits, inner: Array, up: bool, ahead: bool,
+            M: int) -> Chunks:
+    """Tables of the chunks of 1..M cells that end at cell i (``ahead``: start at i).
+
+    tab (P, K) cell tables; inner (P,) bool: the node after cell i may be crossed with
+    non-zero path acceleration; up: accelerating (Au, Ju) or decelerating (Ad, Jd)
+    limits. x: the slow end is the node away from cell i, except for decelerating
+    chunks that end at i (slow end: node i+1)."""
+    tA, tJ = (tab.Au, tab.Ju) if up else (tab.Ad, tab.Jd)
+    P = tA.shape[0]
+    ar = jnp.arange(P)
+    cs, A, J, H, Vm, ok = [ar], [tA], [tJ], [cl.h], [cl.V], [cl.h > 0]
+    for m in range(1, M):
+        c = ar + m if ahead else ar - m
+        cc = jnp.clip(c, 0, P - 1)
+        link = inner[cc - 1] if ahead else inner[cc]  # the node between c and the chunk
+        cs.append(cc)
+        A.append(jnp.minimum(A[-1], tA[cc]))
+        J.append(jnp.minimum(J[-1], tJ[cc]))
+        H.append(H[-1] + cl.h[cc])
+        Vm.append(jnp.minimum(Vm[-1], cl.V[cc]))
+        ok.append(ok[-1] & (c >= 0) & (c < P) & link & (cl.h[cc] > 0))
+    st = lambda xs: jnp.stack(xs, axis=1)  # noqa: E731
+    H = st(H)
+    Hz = jnp.concatenate([jnp.zeros((P, 1), H.dtype), H[:, :-1]], axis=1)  # (P, M)
+    x = H[:, :, None] - Hz[:, None, :] if (ahead or up) else jnp.broadcast_to(
+        H[:, None, :], (P, M, M))
+    cs = st(cs)
+    return Chunks(st(A), st(J), H, st(Vm), st(ok), x, tA[cs], tJ[cs], cl.V[cs])
+
+
+def trials(ch: Chunks, grid: Array, top: Array):
+    """Trial limits A, J (..., M, T) and levels k of chunks (..., M) with top speeds top
+    (..., M): the chunk tables at TRIALS levels below the level of top."""
+    K = grid.shape[0]
+    k = jnp.minimum(level(grid, top)[..., None] + jnp.asarray(TRIALS), K - 1)
+    return (jnp.take_along_axis(ch.A, k, -1), jnp.take_along_axis(ch.J, k, -1), k)
+
+
+def _umax(ch: Chunks, grid: Array, A: Array, J: Array, k: Array) -> Array:
+    """Per cell of each chunk (..., M, T, Mj): the highest table speed (<= its cap, at
+    or above level k) at which the cell admits the trial limits A, J (..., M, T) (BIG
+    for offsets outside the chunk). ch.cA, ch.cJ (..., M, Mj, K), ch.cV (..., M, Mj):
+    the tables of the cells of each chunk (masks, not gathers: XLA fuses them into one
+    loop; a gather of a 13-level window around k was 2-3x slower than the 40-level
+    mask). Independent of the speeds, so the passes compute it before their scans."""
+    M = ch.cV.shape[-1]
+    ls = jnp.arange(grid.shape[0])
+    adm = ((ch.cA[..., :, None, :, :] >= A[..., None, None]) &
+           (ch.cJ[..., :, None, :, :] >= J[..., None, None]) &
+           (ls <= k[..., None, None]))  # (..., M, T, Mj, K)
+    umax = jnp.minimum(jnp.max(jnp.where(adm, grid, 0.0), axis=-1),
+                       ch.cV[..., :, None, :])  # (..., M, T, Mj)
+    inside = jnp.arange(M)[:, None] >= jnp.arange(M)[None, :]  # (M, Mj): j in chunk m
+    return jnp.where(inside[:, None, :], umax, BIG)
+
+
+def _admits_u(umax: Array, x: Array, v0: Array, v1: Array, A: Array, J: Array) -> Array:
+    """The S-curves v0 -> v1 (..., M, T) with limits A, J keep every cell's own limits:
+    each cell j is left (x (..., M, Mj): distance from the slow end to its far side)
+    before the speed passes umax (..., M, T, Mj) (``_umax``)."""
+    v0_, v1_, A_, J_ = (y[..., None] for y in (v0, v1, A, J))
+    pos = scurve_pos(v0_, v1_, A_, J_, jnp.minimum(umax, v1_))
+    return jnp.all((umax >= v1_) | (pos >= x[..., None, :] * (1 + 1e-12)), axis=-1)
+
+
+def admits(ch: Chunks, grid: Array, v0: Array, v1: Array, A: Array, J: Array,
+            k: Array) -> Array:
+    """The S-curves v0 -> v1 (..., M, T) with trial limits A, J at levels k keep every
+    cell's own limits (``_umax``, ``_admits_u``)."""
+    return _admits_u(_umax(ch, grid, A, J, k), ch.x, v0, v1, A, J)
+
+
+def chunk_speeds(w: Array, up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array
+                 ) -> Array:
+    """Node speeds (P+1,) of passes whose steps may span 1..M cells with one S-curve
+    (zero path acceleration only at its ends, not at the nodes it crosses).
+
+    up: tables of the accelerating chunks ending at each cell, dn: of the decelerating
+    ones starting there (``chunk_tables``). Trial limits of a chunk: the smallest of its
+    cells at a table level at or below the largest speed it may reach. A step reaches
+    the best of min(grid_k, reach) (every cell admits level k up to grid_k) and the
+    uncapped reach when every cell keeps its own limits at the speeds it sees
+    (``admits``). Starts from the original passes' speeds w (P+1,), so the result is
+    >= w node by node; the forward pass is capped by ncap, the backward one by it."""
+    M = up.H.shape[1]
+
+    def passes(ch, cap, start, base, reverse):
+        # trials and admitted speeds depend on the caps only: computed for all cells
+        # before the scan, which keeps only the speed-dependent part
+        bc = lambda a: jnp.broadcast_to(a[:, None], (a.shape[0], M) + a.shape[1:])  # noqa: E731
+        chb = ch._replace(cA=bc(ch.cA), cJ=bc(ch.cJ), cV=bc(ch.cV))
+        A, J, k = trials(chb, grid, jnp.minimum(cap[:, None], ch.Vm))  # (P, M, T)
+        um = _umax(chb, grid, A, J, k)  # (P, M, T, Mj)
+
+        def step(hist, xs):  # hist[m]: speed at the far node of the chunk of m+1 cells
+            H, Vm, ok, x, A, J, gk, um, ci, bi = xs
+            hs = jnp.broadcast_to(hist[:, None], A.shape)
+            v = jnp.minimum(reach(hs, H[:, None], A, J), Vm[:, None]) * (1 - 1e-9)
+            good = _admits_u(um, x, hs, v, A, J)
+            v = jnp.where(good, v, jnp.minimum(v, gk))
+            wn = jnp.minimum(ci, jnp.maximum(bi, jnp.max(jnp.where(ok[:, None], v, 0.0))))
+            return jnp.concatenate([wn[None], hist[:-1]]), wn
+
+        h0 = jnp.zeros((M,), w.dtype).at[0].set(start)
+        xs = (ch.H, ch.Vm, ch.ok, ch.x, A, J, grid[k], um, cap, base)
+        return jax.lax.scan(step, h0, xs, reverse=reverse, unroll=UNROLL)[1]
+
+    ws = jnp.minimum(w0, ncap[0])
+    wf = jnp.concatenate([ws[None], passes(up, ncap[1:], ws, w[1:], False)])
+    end = jnp.zeros((1,), w.dtype)
+    return jnp.concatenate([passes(dn, wf[:-1], end[0], w[:-1], True), end])

@@ -1,0 +1,62 @@
+"""Closed forms of 1-D zero-to-zero acceleration S-curves (constant jerk pieces):
+time, distance, reach within a distance, position at which a speed is passed."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax import Array
+from jaxdex.kernels.msrs_profile import TINY
+
+
+def scurve_time(dv: Array, A: Array, J: Array) -> Array:
+    """Time of a zero-to-zero acceleration S-curve changing speed by dv >= 0."""
+    dv = jnp.maximum(dv, 0.0)
+    return jnp.where(dv * J >= A * A, dv / A + A / J, 2.0 * jnp.sqrt(dv / J))
+
+
+def scurve_dist(v1: Array, v2: Array, A: Array, J: Array) -> Array:
+    """Distance covered by the S-curve between speeds v1 and v2."""
+    return 0.5 * (v1 + v2) * scurve_time(jnp.abs(v2 - v1), A, J)
+
+
+def reach(w: Array, d: Array, A: Array, J: Array) -> Array:
+    """Highest speed reachable from w (zero acceleration) within distance d >= 0."""
+    dstar = (2.0 * w + A * A / J) * A / J
+    b = 2.0 * w * J + A * A
+    c = 2.0 * w * A * A - 2.0 * d * A * J
+    disc = (2.0 * w * J - A * A) ** 2 + 8.0 * d * A * J * J
+    dl = -2.0 * c / (b + jnp.sqrt(disc))
+    # short case: J s^3 + 2 w s - d = 0, dv = J s^2
+    p = 2.0 * w / J
+    q = d / J
+    r = jnp.sqrt(0.25 * q * q + (p / 3.0) ** 3)
+    u = jnp.maximum(jnp.cbrt(0.5 * q + r), 1e-300)
+    s = jnp.maximum(u - p / (3.0 * u), 0.0)
+    s = jnp.minimum(s, jnp.cbrt(q))
+    for _ in range(3):
+        f = J * s**3 + 2.0 * w * s - d
+        s = jnp.maximum(s - f / jnp.maximum(3.0 * J * s * s + 2.0 * w, 1e-300), 0.0)
+    ds = J * s * s
+    return w + jnp.maximum(jnp.where(d >= dstar, dl, ds), 0.0)
+
+
+def scurve_pos(v0: Array, v1: Array, A: Array, J: Array, U: Array) -> Array:
+    """Distance after which the zero-to-zero S-curve from v0 up to v1 (A, J) first reaches
+    speed U (v0 <= U <= v1; closed form on its three phases)."""
+    dv = jnp.maximum(v1 - v0, 0.0)
+    ap = jnp.minimum(A, jnp.sqrt(dv * J))
+    t1 = ap / J
+    dva = 0.5 * ap * t1
+    tA = jnp.maximum(dv - 2.0 * dva, 0.0) / jnp.maximum(ap, TINY)
+    u = jnp.clip(U - v0, 0.0, dv)
+    x1 = v0 * t1 + J * t1**3 / 6.0
+    va = v0 + dva
+    x2 = x1 + va * tA + 0.5 * ap * tA**2
+    t = jnp.sqrt(2.0 * jnp.minimum(u, dva) / J)
+    p1 = v0 * t + J * t**3 / 6.0
+    tau = jnp.clip(u - dva, 0.0, jnp.maximum(dv - 2.0 * dva, 0.0)) / jnp.maximum(ap, TINY)
+    p2 = x1 + va * tau + 0.5 * ap * tau**2
+    t3 = t1 - jnp.sqrt(2.0 * jnp.clip(dv - u, 0.0, dva) / J)
+    vb = va + ap * tA
+    p3 = x2 + vb * t3 + 0.5 * ap * t3**2 - J * t3**3 / 6.0
+    return jnp.where(u <= dva, p1, jnp.where(u <= dv - dva, p2, p3))
