@@ -202,12 +202,17 @@ def _improved(breaks, cl: CellLimits, stops, w0, rounds: int, lims: tuple,
     inner = jnp.concatenate([~stops[1:-1], jnp.zeros((1,), bool)])  # (P,): node i+1
     up = chunk_tables(tab, cl, inner, True, False, MERGE)
     dn = chunk_tables(tab, cl, inner, False, True, MERGE)
-    runs = []
-    for ws in (w, chunk_speeds(w, up, dn, grid, ncap, w0)):  # on w every single cell fits
+
+    def run_on(ws):
         b = _plan_of(ws, cl, breaks, lims, params.cjc, tab, levels=lev)
         b = b._replace(pk=b.pk._replace(time=jnp.where(b.pk.fits, b.pk.time, BIG)))
-        runs.append(_run_plan(b, cl, tab, grid, breaks, ncap, stops, up, dn))
-    run = _select(runs[1][0].fits & (runs[1][0].time < runs[0][0].time), runs[1], runs[0])
+        return _run_plan(b, cl, tab, grid, breaks, ncap, stops, up, dn)
+
+    # both node speed sets in one vmapped run: one copy of its loops (single-path
+    # latency and compile time), the same work under an outer vmap
+    runs = jax.vmap(run_on)(jnp.stack([w, chunk_speeds(w, up, dn, grid, ncap, w0)]))
+    r0, r1 = (jax.tree.map(lambda x, i=i: x[i], runs) for i in (0, 1))
+    run = _select(r1[0].fits & (r1[0].time < r0[0].time), r1, r0)  # on w every cell fits
     state = (*run, run[0])
     for _ in range(rounds):  # unrolled: rounds is small and static
         state = one_round(state)
