@@ -327,3 +327,31 @@ def test_every_spline_ends_on_its_node(mode):
         np.testing.assert_allclose(lam_end, [s.lam1 for s in traj.splines], rtol=0, atol=1e-8)
         ld = traj.lam(np.array([s.t0 for s in traj.splines]))[1]
         np.testing.assert_allclose(ld, [s.v0 for s in traj.splines], atol=1e-9)
+
+
+def test_chunk_split_dp_and_traceback_match_sequential():
+    """The associative min-plus scan and the pointer-doubling traceback of the chunk
+    merge against the plain sequential DP and reverse walk."""
+    from jaxdex.kernels import msrs_merge as KM
+
+    rng = np.random.default_rng(0)
+    for P, M in ((1, 4), (13, 4), (40, 3)):
+        T = rng.uniform(0.1, 1.0, size=(P, M))
+        T[rng.uniform(size=(P, M)) < 0.3] = K.BIG  # chunks that do not fit
+        T[:, 0] = np.minimum(T[:, 0], 2.0)  # single cells always fit
+        best = np.full(P + 1, np.inf)
+        best[0] = 0.0
+        choice = np.zeros(P, int)
+        for i in range(P):
+            tot = [best[i - m] + T[i, m] if i - m >= 0 else np.inf for m in range(M)]
+            choice[i] = int(np.argmin(tot))
+            best[i + 1] = tot[choice[i]]
+        start = np.zeros(P, bool)
+        e = P - 1
+        while e >= 0:
+            s = e - choice[e]
+            start[s] = True
+            e = s - 1
+        got = np.asarray(KM._best_split(np.asarray(T)))
+        np.testing.assert_array_equal(got, choice)
+        np.testing.assert_array_equal(np.asarray(KM._chunk_starts(got)), start)
