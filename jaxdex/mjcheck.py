@@ -30,9 +30,14 @@ dropped (error > 2 cm) and at least one contact (tip or obstacle within ``contac
 remains at every step after ``lead``. The plan passes when the nominal world passes and
 the fraction of randomised worlds that pass is >= ``min_rate`` (default 1).
 
-Contact model: elliptic cones, impratio 30, 50 solver iterations, solref (2 dt, 1),
-timestep 1 ms. MuJoCo's soft contacts creep: a grasp that carries the weight by friction
-slides slowly even inside the cone (measured on the hand-built box carry: the object
+Contact model: elliptic cones, impratio 30, 50 solver iterations and 50 line-search
+iterations (``ls_iterations``; MuJoCo's default), solref (2 dt, 1), timestep 1 ms. With
+impratio 30 the Newton solver needs the longer line search: with 10 (the setting before
+issue 8, session 6) the contact forces came back unconverged (sphere_3f_roll seed 0, static
+hold at the start, C MuJoCo: tip normal forces 0 - 3.4 N around the planned 0.45 N, tips on
+the friction-cone edge 50 - 73 % of the steps; with 20 or more: 0.455 +- 0.005 N, no slip).
+MuJoCo's soft contacts creep: a grasp that carries the weight by friction slides slowly
+even inside the cone (measured on the hand-built box carry: the object
 turns away from the plan by ~1 deg/s with the session-1 settings impratio 10, dt 2 ms;
 ~0.2 deg/s with these), so long plans (6 s and more) need the lower creep to be judged
 on the plan and not on the simulator. MJX runs in fixed chunks of steps (one compile per
@@ -82,6 +87,7 @@ class CheckConfig(NamedTuple):
     timestep: float = 0.001
     impratio: float = 30.0
     iterations: int = 50
+    ls_iterations: int = 50
     press: float = 0.01
     kt: float = 300.0
     damping: float = 3.0
@@ -212,7 +218,7 @@ def build_xml(scene: Scene, radii: np.ndarray, mus: np.ndarray, start: np.ndarra
         '<mujoco model="jaxdex_check">',
         f'  <option timestep="{dt}" gravity="{_vs(scene.gravity)}" cone="elliptic" '
         f'impratio="{cfg.impratio:.6g}" iterations="{int(cfg.iterations)}" '
-        'ls_iterations="10"/>',
+        f'ls_iterations="{int(cfg.ls_iterations)}"/>',
         f'  <default><geom solref="{2 * dt:.6g} 1" solimp="0.95 0.99 0.001"/>'
         '</default>',
         "  <worldbody>",

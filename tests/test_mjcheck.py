@@ -11,6 +11,7 @@ import pytest
 from jaxdex.errors import UserError
 from jaxdex.mjcheck import (
     PERTURBATIONS,
+    _wrench,
     build_problem,
     check_config,
     check_problem,
@@ -54,6 +55,41 @@ def test_nominal_plan_passes_mujoco(runs, name):
     assert v["worst_pos_error"] < 0.005 and v["min_contacts"] >= 1
     assert len(v["worlds"]) == 3 and v["worlds"][0]["mass_scale"] == 1.0
     assert all(0.8 <= w["mass_scale"] <= 1.2 for w in v["worlds"])
+
+
+def test_hold_contact_forces_converge(runs):
+    """During the static hold before the first move (lead, 0.1 s) every tip's simulated
+    normal force equals its planned one: the solver's line search converges (with
+    ls_iterations = 10, the setting before issue 8 session 6, the demo sphere's normal
+    forces swung by up to 24 N around the planned 1 N)."""
+    pb = build_problem(runs["sphere"], C)
+    m = mujoco.MjModel.from_xml_string(pb.xml)
+    assert m.opt.ls_iterations == C.ls_iterations == 50
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    tips = np.array([m.body(f"tip{i}").id for i in range(pb.k)])
+    og = m.geom("object").id
+    mg = -m.body_mass[tips[0]] * pb.gravity
+    steps = int(round(pb.lead / pb.dt))
+    fn = np.zeros((steps, pb.k))
+    f6 = np.zeros(6)
+    for s in range(steps):
+        d.xfrc_applied[tips] = _wrench(np, d.qpos, d.qvel, pb.centre[s], pb.gain[s],
+                                       pb.force[s], pb.tip_quat[s], pb.vel[s], mg, pb)
+        mujoco.mj_step(m, d)
+        for c in range(d.ncon):
+            g1, g2 = d.contact.geom[c]
+            if og in (g1, g2):
+                body = m.geom_bodyid[g2 if g1 == og else g1]
+                mujoco.mj_contactForce(m, d, c, f6)
+                fn[s, int(np.flatnonzero(tips == body)[0])] += f6[0]
+    # planned normal force: f . n, n the normal of the stiffness (f_n / press - kt) n n^T
+    w, v = np.linalg.eigh(pb.gain[0] - C.kt * np.eye(3))
+    n = v[np.arange(pb.k), :, np.argmax(np.abs(w), axis=1)]
+    fn_plan = np.abs(np.einsum("ki,ki->k", pb.force[0], n))
+    assert np.all(fn_plan > 0.5)
+    np.testing.assert_allclose(fn[steps // 5:], np.broadcast_to(fn_plan, fn[steps // 5:].shape),
+                               rtol=0.05)
 
 
 @pytest.mark.parametrize("kind", PERTURBATIONS)
