@@ -100,7 +100,9 @@ def max_ratio(traj, dt=1e-3):
 def ab(rev: str, out: Path, reps: int = 40) -> int:
     """Kernel (plan_law, jitted) of git revision rev vs the working tree, same process and
     inputs, calls interleaved: wall and CPU medians, durations; 20-point path and a
-    batch of 200 paths."""
+    batch of 200 paths. Only kernels/msrs.py is taken from rev: for revisions after the
+    split into kernels/msrs_*.py (2026-12-20) its helpers come from the working tree, so
+    compare against single-file revisions (9b41f30 and before) or same-helper ones."""
     import importlib.util
     import os
     import subprocess
