@@ -87,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         w.writeheader()
         w.writerows(rows)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    cc = check_config()
     lines = [
         "# Physics-check benchmark (jaxdex check)", "",
         f"- date: {datetime.datetime.now(datetime.UTC).isoformat(timespec='seconds')}",
@@ -94,7 +95,10 @@ def main(argv: list[str] | None = None) -> int:
         f"Python {platform.python_version()}, jax {jax.__version__} (cpu), float64",
         f"- command: `.venv/bin/python benchmarks/check.py {' '.join(argv or sys.argv[1:])}`",
         "- workload: jaxdex.mjcheck.demo_run box (3 tips, lift + turn), "
-        f"dt = {check_config().timestep * 1e3:g} ms (CheckConfig default)",
+        f"dt = {cc.timestep * 1e3:g} ms (CheckConfig defaults: impratio {cc.impratio:g}, "
+        f"{cc.iterations} solver / {cc.ls_iterations} line-search iterations, fingertips "
+        + (f"soft-finger contacts, condim 4, patch {cc.patch * 1e3:g} mm)" if cc.patch > 0
+           else "point contacts, condim 3)"),
         "- note: shared, heavily loaded 2-core machine: noisy; rerun on a quiet machine. "
         "compile_s_est = first call - steady call; with the persistent cache on it may be "
         "a cache load, not a cold compile (use --no-cache).", "",
