@@ -25,9 +25,9 @@ agent, an index into a candidate set of body-frame contact points on the object 
   sliding, ``anneal_phases`` phases, then the exact Clarabel re-check of every phase) from
   the node's contacts (agents' ``contact`` set in a scene copy); its final contacts join
   the candidate set, so the next edge starts where this one ended. The annealed edges
-  of one expansion are collected and solved together: in one batched (vmapped) annealing
-  call with ``anneal_batch`` (:meth:`GlobalPlanner.edge_plans`), else (default, faster on
-  CPU) one local plan each; at most ``anneal_edges`` per search;
+  of one expansion are collected and solved together in one batched (vmapped) annealing
+  call (``anneal_batch``, default True: :meth:`GlobalPlanner.edge_plans`), else one local
+  plan each; at most ``anneal_edges`` per search;
 - relocation: agent i releases; the other agents plus the pseudo-agents (object corners or
   support points touching a plane obstacle, with the obstacle's mu) must hold the object
   (exact solve) in a stable hold (:func:`hold_stiffness`; every state is held to this);

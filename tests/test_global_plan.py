@@ -422,25 +422,15 @@ def test_soc_weights_and_slip_reserve():
 
 
 @pytest.mark.slow
-def test_planar_wall_passes_the_physics_check(tmp_path):
-    """The wall holds: load moved in dwelt static phases (jaxdex.timing), passive wall
-    contacts planned at half their mu, fingertips keep a slip reserve (session 4: 0/10)."""
+@pytest.mark.parametrize("scene", ["planar_wall", "relocation_gait"])
+def test_global_plan_passes_the_physics_check(tmp_path, scene):
+    """`jaxdex plan` then the nominal C MuJoCo check passes. planar_wall: load moved in
+    dwelt static phases (jaxdex.timing), passive wall contacts planned at half their mu,
+    fingertips keep a slip reserve (session 4: 0/10). relocation_gait: three fingertips,
+    the top / bottom pinch holds while the thumb relocates."""
     out = tmp_path / "run"
     r = subprocess.run([sys.executable, "-m", "jaxdex.cli", "plan",
-                        str(SCENES / "planar_wall.toml"), "--out", str(out), "--no-plots",
-                        "--quiet"], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    from jaxdex.mjcheck import check_config, check_run
-
-    v = check_run(out, check_config(backend="mujoco", randomise=0))
-    assert v["pass"], v["worlds"][0]
-
-
-@pytest.mark.slow
-def test_relocation_gait_passes_the_physics_check(tmp_path):
-    out = tmp_path / "run"
-    r = subprocess.run([sys.executable, "-m", "jaxdex.cli", "plan",
-                        str(SCENES / "relocation_gait.toml"), "--out", str(out), "--no-plots",
+                        str(SCENES / f"{scene}.toml"), "--out", str(out), "--no-plots",
                         "--quiet"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     from jaxdex.mjcheck import check_config, check_run
