@@ -126,9 +126,10 @@ def chunk_merge(base: Plan, up: Chunks, dn: Chunks, grid: Array):
     path acceleration no longer returns to zero at the nodes inside it. Trial limits
     (A, J): the smallest of the chunk's cells at a table level (``trials``); valid when
     every cell keeps its *own* limits at the speeds it sees (``admits``; decelerating
-    chunks are checked time-reversed). A dynamic programme (lax.scan) then splits the
-    path into single cells (the plan's splines, time BIG where they do not fit) and
-    valid chunks with the least total time. up, dn: ``chunk_tables`` tables (accelerating
+    chunks are checked time-reversed). A dynamic programme (``_best_split``, an
+    associative min-plus scan; traceback ``_chunk_starts``) then splits the path into
+    single cells (the plan's splines, time BIG where they do not fit) and valid chunks
+    with the least total time. up, dn: ``chunk_tables`` tables (accelerating
     chunks ending at each cell, decelerating ones starting there). Returns new-group
     flags (P,) and per group slot: peak, limits, time, merged (bool).
     """
