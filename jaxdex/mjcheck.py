@@ -43,6 +43,24 @@ turns away from the plan by ~1 deg/s with the session-1 settings impratio 10, dt
 on the plan and not on the simulator. MJX runs in fixed chunks of steps (one compile per
 model structure and batch size).
 
+Stiffer contacts do not help and are not used (issue 8, session 7; sphere_3f_roll s6 plans
+seeds 0-6, C MuJoCo, nominal, max rotation error with the default solimp "0.95 0.99 0.001":
+5.1, 5.4, 0.18, 17.0, 6.3, 3.8, 0.34 deg): solimp "0.99 0.999 0.001" gives 3.8, 6.2, 0.33,
+14.3, 6.0 deg, seed 5 flung away, 0.19 deg; "0.999 0.9999 0.001" and "0.9999 0.9999 0.001"
+fling the object away on all seven (MJX reads the same geom solref / solimp, direct
+negative solref included, so both backends would see it). Point contacts (patch 0): seeds
+1 and 4 5.4 and 6.6 deg. The sphere failures are not creep: in each of the five failing
+plans the error jumps (0.1 -> 4-5.5 deg) in a phase where a tip is planned to slide, and
+the two passing plans have no sliding phase. There the sliding tip sticks (seed 1, phase
+3, f2 "+vy": slip 0.1-0.3 mm/s against the planned 10 mm/s, tangential force 0.96 mu f_n
+with the rest of the elliptic cone taken by the torsional torque; contact forces within
+0.016 N of the plan, tip centres within 0.2 mm) and carries the sphere with it about the
+line through the two rolling contacts (simulated minus planned object angular velocity
+(-0.10, -0.27, -0.06) rad/s, parallel to that line to 0.999; the centre rises 1.2 mm):
+for a sphere held at two stuck points that rotation is a free mode, resisted only by
+their torsional friction, so nothing makes the planned slip happen. That is the plan's
+defect (the check reproduces what a real hand would do), not the simulator's.
+
 Fingertip contacts are soft-finger contacts (condim 4): besides the friction cone, a
 torsional friction torque about the normal up to ``(2/3) mu a f_n`` (uniform pressure on
 a contact patch of radius a = ``patch``, default 2 mm, so it vanishes with mu). Point
