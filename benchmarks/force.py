@@ -29,6 +29,7 @@ import numpy as np
 KS = (2, 3, 4, 6)
 SHAPES = {3: ("sphere", "box", "cylinder", "ellipsoid"), 2: ("disk", "rectangle")}
 COLD, WARM = 20, 8  # the planner's cold / warm iterations (jaxdex.problem)
+FAST = dict(iters=12, tau=0.9, bar_end=1e-8, c0=5.0)  # "fast" cold setting (own rows)
 FIELDS = ["solver", "dtype", "dim", "k", "metric", "value", "batch", "iters", "tile", "devices",
           "layout"]
 TILES = (256, 512, 1024)  # chunk sizes compared with the wide layout (solve_relaxed(tile=...))
@@ -172,11 +173,13 @@ def main(argv: list[str] | None = None) -> int:
     solve = jax.jit(solve_relaxed, static_argnames=("iters", "planar", "tile", "devices"))
     n_dev = jax.local_device_count()
 
-    def call(pr, dt, iters, planar, init=None, tile=0, devices=1):
+    fast_params = default_params()._replace(**{x: v for x, v in FAST.items() if x != "iters"})
+
+    def call(pr, dt, iters, planar, init=None, tile=0, devices=1, params=None):
         a = [jnp.asarray(pr[x], dt) for x in ("points", "normals", "mu", "wrench", "com", "f_min")]
         act = pr.get("active")
-        return solve(*a, None, act, default_params(), iters=iters, planar=planar, init=init,
-                     tile=tile, devices=devices)
+        return solve(*a, None, act, params or default_params(), iters=iters, planar=planar,
+                     init=init, tile=tile, devices=devices)
 
     def add(solver, metric, value, **kw):
         rows.append(dict(solver=solver, metric=metric, value=value, **kw))
@@ -199,15 +202,20 @@ def main(argv: list[str] | None = None) -> int:
                   f"solver {sec['solver_cpu'] * 1e6:.0f} us CPU, feasible {feas.mean():.2f}",
                   file=sys.stderr)
     padded = {dim: cat([pad(sets[dim, k][0], max(KS)) for k in KS]) for dim in (3, 2)}
-    study = [(d, t) for d in ("float64", "float32") for t in (0, STUDY_TILE)]
+    study = [(d, t, False) for d in ("float64", "float32") for t in (0, STUDY_TILE)]
+    study.append(("float32", STUDY_TILE, True))  # the fast setting
     if args.throughput_only:
         study = []
-    for dtn, tile in study:  # the wide layout and the tiled one (the planner's)
+    for dtn, tile, fast in study:  # the wide layout and the tiled one (the planner's)
         dt = jnp.dtype(dtn)
         agg = []
         solver = "relaxed_cold_tiled" if tile else "relaxed_cold"
+        solver = "relaxed_fast_tiled" if fast else solver
+        its = FAST["iters"] if fast else COLD
+        prm = fast_params if fast else None
         for dim in (3, 2):
-            res_all = jax.block_until_ready(call(padded[dim], dt, COLD, dim == 2, tile=tile))
+            res_all = jax.block_until_ready(call(padded[dim], dt, its, dim == 2, tile=tile,
+                                                 params=prm))
             for i, k in enumerate(KS):
                 pr, feas, tot = sets[dim, k]
                 sl = slice(i * per, (i + 1) * per)
@@ -216,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
                 acc = accuracy(pr, feas, tot, res)
                 agg.append((pr, feas, tot, res))
                 for name, v in acc.items():
-                    add(solver, name, v, dtype=dtn, dim=dim, k=k, batch=per, iters=COLD,
+                    add(solver, name, v, dtype=dtn, dim=dim, k=k, batch=per, iters=its,
                         tile=tile)
                 print(f"{dtn} tile={tile} {dim}D k={k}: {acc}", file=sys.stderr)
         f = np.concatenate([np.asarray(r.feasible) for _, _, _, r in agg])
@@ -238,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
                         ("total_relerr_median", float(np.median(rel))),
                         ("total_relerr_p99", float(np.percentile(rel, 99))),
                         ("problems", int(len(f)))):
-            add(solver, name, v, dtype=dtn, dim="all", k="all", iters=COLD, tile=tile)
+            add(solver, name, v, dtype=dtn, dim="all", k="all", iters=its, tile=tile)
         if tile:
             continue
         deg = degenerate_cases()
@@ -283,28 +291,29 @@ def main(argv: list[str] | None = None) -> int:
     def clar_now():
         return clarabel(pr3, limit=CLAR_N)[2]
 
-    def measure(dtn, warm, B, tile, label, devices=1):
+    def measure(dtn, warm, B, tile, label, devices=1, fast=False):
         dt = jnp.dtype(dtn)
         rep = np.resize(np.arange(len(pr3["mu"])), B)
         data = {key: v[rep] for key, v in pr3.items() if key != "shape"}
-        its = WARM if warm else COLD
+        its = WARM if warm else FAST["iters"] if fast else COLD
+        prm = fast_params if fast else None
         init = None
         if warm:  # start from the cold solution (wide layout: one compile per batch size)
             prev = call(data, dt, COLD, False)
             init = (prev.forces, prev.dual)
         t0 = time.perf_counter()
-        jax.block_until_ready(call(data, dt, its, False, init, tile=tile, devices=devices))
+        jax.block_until_ready(call(data, dt, its, False, init, tile, devices, prm))
         compile_s = time.perf_counter() - t0
         reps = max(3, min(30, int(1e5 // (B * its))))
         cs = clar_now()
         wall, cpu = [], []
         for _ in range(reps):
             t0, c0 = time.perf_counter(), time.process_time()
-            jax.block_until_ready(call(data, dt, its, False, init, tile=tile, devices=devices))
+            jax.block_until_ready(call(data, dt, its, False, init, tile, devices, prm))
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
         w, c = float(np.median(wall)) / B, float(np.median(cpu)) / B
-        name = "relaxed_warm" if warm else "relaxed_cold"
+        name = "relaxed_warm" if warm else "relaxed_fast" if fast else "relaxed_cold"
         kw = dict(dtype=dtn, dim=3, k=3, batch=B, iters=its, tile=tile, devices=devices,
                   layout=label)
         add(name, "compile_s", compile_s, **kw)
@@ -348,6 +357,13 @@ def main(argv: list[str] | None = None) -> int:
         for t, d in ((0, 1), (tile, dev)) if tile else ((0, 1),):
             if not args.quick:
                 measure("float64", warm, B, t, "tiled" if t else "wide", d)
+    # 3c. the fast cold setting (FAST: fewer iterations, longer steps; its accuracy is in
+    #     the study table as relaxed_fast_tiled), on the tiled layouts and the batch sweep
+    for t in tile_sweep[:2]:
+        for d in sorted({1, n_dev}):
+            measure("float32", False, 1024 if args.quick else 4096, t, "tiled", d, fast=True)
+    for B in () if args.quick else (16384, 65536):
+        measure("float32", False, B, tile_c or TILES[0], "tiled", dev_c, fast=True)
     add("benchmark", "wall_s", time.perf_counter() - t_start)
     load1 = os.getloadavg()
     add("benchmark", "loadavg1_start", load0[0])
@@ -414,7 +430,9 @@ def write_md(path, rows, host, stamp, args, n_study) -> None:
         f"Study: {n_study} problems, 3D and 2D, k in {{2,3,4,6}}, seeds 10k+dim. Feasible =",
         "rel_residual = ||[sum f + w_f, (sum r x f + w_t)/L]|| / scale <= 1e-3 (scale = "
         "||[w_f, w_t/L]|| + max f_min).",
-        f"Default iterations: cold {COLD}, warm {WARM}. Errors are relative "
+        f"Default iterations: cold {COLD}, warm {WARM}. Fast setting (rows relaxed_fast*): "
+        f"cold, {FAST['iters']} iterations, RelaxedParams tau {FAST['tau']}, bar_end "
+        f"{FAST['bar_end']:g}, c0 {FAST['c0']:g} (defaults 0.8, 1e-6, 10). Errors are relative "
         "(|total/total_ref - 1|) on problems both call feasible; cone violations relative to "
         "scale.",
         "",
@@ -437,7 +455,8 @@ def write_md(path, rows, host, stamp, args, n_study) -> None:
          and r.get("batch") not in (None, "") and r["metric"] in (
              "agreement", "false_feasible", "false_infeasible", "total_relerr_median",
              "total_relerr_p99", "cone_violation_max", "nan") and r.get("iters") == COLD),
-        (f"All problems together (relaxed_cold_tiled: solve_relaxed(..., tile={STUDY_TILE}))",
+        (f"All problems together (relaxed_cold_tiled, relaxed_fast_tiled: solve_relaxed(..., "
+         f"tile={STUDY_TILE}))",
          lambda r: r.get("dim") == "all"),
         ("Degenerate input (6 cases)", lambda r: r["metric"].startswith("degenerate")),
         ("Iterations (k = 3, float32)", lambda r: r.get("batch") in (None, "")

@@ -23,9 +23,10 @@ contact, in its local frame, a 3x3 (2D: 2x2) Jacobi-scaled Cholesky block; the 6
 (2D: 3 x 3) Schur complement carries the ridge 1/``penalty``; near equilibrium (normalised
 residual < 1e-2) the step is projected so that a full step meets the linearised
 equilibrium exactly (far from it, that unweighted projection jams iterates on the cone
-boundary). Steps go at most 80 % of the way to the cone boundary. The best iterate is
-kept (the feasible one of least total, else the one of least residual), then projected
-once more on the equilibrium within the cones. Iterates stay strictly inside the cones.
+boundary). Steps go at most ``tau`` (default 80 %) of the way to the cone boundary. The
+best iterate is kept (the feasible one of least total, else the one of least residual),
+then projected once more on the equilibrium within the cones. Iterates stay strictly
+inside the cones.
 The code is scalar arithmetic on batch-last arrays with the static k of the call (no
 padding, no batched small matrix products), so XLA vectorises it over the batch.
 ``planar=True`` uses the 3-row (fx, fy, tz) system with in-plane variables.
@@ -112,6 +113,8 @@ class RelaxedParams(NamedTuple):
            systems carry the ridge 1/penalty; feasible residuals end near 1/penalty).
     c0:    normal force of every contact at a cold IPM start (units of scale; 10: grasps
            whose optimum is far above the load are reached from above, see module doc).
+    tau:   fraction of the way to the cone boundary an IPM step may go (0.8; with fewer
+           iterations a longer step pays: benchmarks/results/force.md, "fast" rows).
     """
 
     rho: jax.Array | float
@@ -124,6 +127,7 @@ class RelaxedParams(NamedTuple):
     bar_warm: jax.Array | float
     penalty: jax.Array | float = 1e6
     c0: jax.Array | float = 10.0
+    tau: jax.Array | float = 0.8
 
 
 def default_params() -> RelaxedParams:
@@ -408,13 +412,13 @@ def solve_relaxed(
     def run(problem, init_f, init_u, rest):
         """Solve flattened problems (n, ...) -> RelaxedResult with leading axis n."""
         points, normals, mu, wrench, com, f_min, slip, active = problem
-        rho, alpha, tol, reg, eps, bar0, bar_end, bar_warm, penalty, c0 = rest
+        rho, alpha, tol, reg, eps, bar0, bar_end, bar_warm, penalty, c0, tau = rest
         n = (points.shape[0],)
         eps2 = (eps * eps) if smooth else jnp.zeros_like(eps)
         if method == "ipm":
             return _ipm_solve(
                 (points, normals, mu, wrench, com, f_min, slip, active.astype(dt), penalty,
-                 eps2, reg, 0.9 * tol),
+                 eps2, reg, 0.9 * tol, tau),
                 init_f, bar0, bar_end, bar_warm, tol, eps, iters, planar, smooth, n, c0,
             )
         pre = _prepare(points, normals, mu, wrench, com, f_min, slip, active, reg, planar)
@@ -572,7 +576,6 @@ solve_relaxed_jit = jax.jit(
 # the whole iteration is elementwise arithmetic that XLA fuses into a few vectorised
 # loops (no batched small-matrix dots, no padding: the static k of the call is used).
 
-_TAU = 0.8  # fraction of the way to the cone boundary a step may go
 _KAPPA = 10.0  # barrier kept >= kappa * residual while the residual is large
 _ADAPT = True  # barrier lowered by the schedule's ratio after full steps, held after short
 _ADAPT_POW = 2.0  # next bar = bar * (ratio + (1 - ratio) * (1 - alpha)^pow)
@@ -804,7 +807,8 @@ def _max_step(pre, T, c, dy, q, s):
     return _kmin(jnp.minimum(t_q, t_s))
 
 
-def _newton(pre, y0, bars, cpl, rho, eps2, reg, correct=True, adapt=False, tol=None):
+def _newton(pre, y0, bars, cpl, rho, eps2, reg, correct=True, adapt=False, tol=None,
+            tau=0.8):
     """Penalty-barrier Newton iterations from y0 (nv,k,B); bars (T,B), cpl (T,) 0/1.
 
     Minimises, per problem, sum_i [||y_i|| - bar log(mu^2 c^2 - |t|^2) - bar log(c - f_min)]
@@ -916,7 +920,7 @@ def _newton(pre, y0, bars, cpl, rho, eps2, reg, correct=True, adapt=False, tol=N
         ynorm = _kmax(jnp.stack([jnp.abs(v) for v in Y]).reshape(-1, mu.shape[-1]))
         dnorm = _kmax(jnp.stack([jnp.abs(v) for v in dy]).reshape(-1, mu.shape[-1]))
         tgrow = jnp.where(dnorm > 0, 10.0 * (1.0 + ynorm) / jnp.maximum(dnorm, tiny), 1.0)
-        alpha = jnp.minimum(jnp.minimum(1.0, _TAU * tmax), tgrow)
+        alpha = jnp.minimum(jnp.minimum(1.0, tau * tmax), tgrow)
         y_new = jnp.stack([Y[v] + alpha * dy[v] for v in range(nv)])
         ok = functools.reduce(jnp.logical_and, list(jnp.isfinite(y_new).reshape(-1, mu.shape[-1])))
         y_new = jnp.where(ok, y_new, jnp.stack(Y))
@@ -942,7 +946,7 @@ def _newton(pre, y0, bars, cpl, rho, eps2, reg, correct=True, adapt=False, tol=N
             dy = [jnp.where(act, -_msum(G[v] * cr[:, None]), 0.0) for v in range(nv)]
             q = jnp.where(roll, mu2 * c * c - sum(t * t for t in T), 1.0)
             s = jnp.where(act, c - fm, 1.0)
-            alpha = jnp.minimum(1.0, _TAU * _max_step(pre, T, c, dy, q, s))
+            alpha = jnp.minimum(1.0, tau * _max_step(pre, T, c, dy, q, s))
             Y = _pull(pre, [Y[v] + alpha * dy[v] for v in range(nv)], margin)
     Y[-1] = jnp.where(act, jnp.maximum(Y[-1], fm), 0.0)
     return jnp.stack(Y)
@@ -982,7 +986,7 @@ def _ystar(cfg, theta, y0, bars, cpl):
 def _ystar_fwd(cfg, theta, y0, bars, cpl):
     pre = _setup(*theta[:8], cfg.planar)
     y = _newton(pre, y0, bars, cpl, theta[8], theta[9], theta[10], not cfg.smooth,
-                _ADAPT and not cfg.smooth, theta[11] if _BEST else None)
+                _ADAPT and not cfg.smooth, theta[11] if _BEST else None, theta[12])
     r = _resid(pre["G"], pre["w"], [y[v] for v in range(y.shape[0])])
     rn = jnp.sqrt(sum(x * x for x in r))
     bar = jnp.where(cpl[-1] > 0, jnp.maximum(bars[-1], _KAPPA * rn), bars[-1])
