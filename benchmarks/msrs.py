@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/msrs.py            # full (50 paths, 1000-path batch)
     .venv/bin/python benchmarks/msrs.py --quick    # smoke run (writes msrs.quick.*)
-    .venv/bin/python benchmarks/msrs.py --ab REV   # kernel of git REV vs this one, same
+    .venv/bin/python benchmarks/msrs.py --ab REV   # kernels of git REV vs these, same
                                                    # process, interleaved (msrs.ab.md)
 
 Random smooth path generator (seeded, ``gen_path``): seed s -> numpy default_rng(s),
@@ -100,10 +100,10 @@ def max_ratio(traj, dt=1e-3):
 def ab(rev: str, out: Path, reps: int = 40) -> int:
     """Kernel (plan_law, jitted) of git revision rev vs the working tree, same process and
     inputs, calls interleaved: wall and CPU medians, durations; 20-point path and a
-    batch of 200 paths. Only kernels/msrs.py is taken from rev: for revisions after the
-    split into kernels/msrs_*.py (2026-12-20) its helpers come from the working tree, so
-    compare against single-file revisions (9b41f30 and before) or same-helper ones."""
-    import importlib.util
+    batch of 200 paths. The kernel files of rev (kernels/msrs.py and, after the split of
+    2026-12-20, kernels/msrs_*.py) are loaded as a package of their own, so rev's
+    helpers are used, not the working tree's."""
+    import importlib
     import os
     import subprocess
     import tempfile
@@ -115,13 +115,20 @@ def ab(rev: str, out: Path, reps: int = 40) -> int:
     from jaxdex import msrs
     from jaxdex.paths import cubic_spline
 
-    src = subprocess.run(["git", "show", f"{rev}:kernels/msrs.py"], cwd=ROOT, check=True,
-                         capture_output=True, text=True).stdout
-    with tempfile.NamedTemporaryFile("w", suffix=".py", delete=False) as f:
-        f.write(src)
-    spec = importlib.util.spec_from_file_location("msrs_rev", f.name)
-    old = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(old)
+    names = subprocess.run(["git", "ls-tree", "--name-only", rev, "kernels/"], cwd=ROOT,
+                           check=True, capture_output=True, text=True).stdout.split()
+    tmp = Path(tempfile.mkdtemp())
+    (tmp / "msrs_rev").mkdir()
+    (tmp / "msrs_rev" / "__init__.py").write_text("")
+    for name in names:
+        stem = Path(name).stem
+        if stem == "msrs" or stem.startswith("msrs_"):
+            src = subprocess.run(["git", "show", f"{rev}:{name}"], cwd=ROOT, check=True,
+                                 capture_output=True, text=True).stdout
+            src = src.replace("jaxdex.kernels.msrs", "msrs_rev.msrs")
+            (tmp / "msrs_rev" / f"{stem}.py").write_text(src)
+    sys.path.insert(0, str(tmp))
+    old = importlib.import_module("msrs_rev.msrs")
     load0 = os.getloadavg()
     lines = [f"# MSRS kernel: {rev} vs working tree (same process, interleaved)", "",
              f"- load average at the start: {load0[0]:.1f}; command: `.venv/bin/python "

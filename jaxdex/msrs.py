@@ -100,12 +100,19 @@ class Trajectory:
         ld = (v0 + a0 * x + j * x**2 / 2)[:, None]
         ldd = (a0 + j * x)[:, None]
         lddd = j[:, None]
-        # each piece on the path cell of its midpoint (a piece never crosses a stop)
+        # each sample on its own path cell: a piece of an improved plan may cross inner
+        # nodes (the cell of the piece's midpoint for all its samples extrapolated that
+        # cell: 1.23 on benchmark path 35, 1.00 at 1 kHz), but never a stop, so a sample
+        # that rounding puts beyond a stop stays on the midpoint's cell
+        br, last = self.path.breaks, self.path.pieces - 1
         xm = dur / 2
         mid = self.lam0 + self.v0 * xm + self.a0 * xm**2 / 2 + self.jerk * xm**3 / 6
-        cell = np.clip(np.searchsorted(self.path.breaks, mid, side="right") - 1, 0,
-                       self.path.pieces - 1)[i]
-        xs = lam - self.path.breaks[cell]
+        cm = np.clip(np.searchsorted(br, mid, side="right") - 1, 0, last)[i]
+        cell = np.clip(np.searchsorted(br, lam, side="right") - 1, 0, last)
+        nstop = np.cumsum(self.path.stops)  # stops among breaks 0..k
+        cross = nstop[np.maximum(cell, cm)] - nstop[np.minimum(cell, cm)] > 0
+        cell = np.where(cross, cm, cell)
+        xs = lam - br[cell]
         c = self.path.coefs[cell]
         q1, q2, q3 = (sum(math.perm(m, k) * c[:, m] * (xs ** (m - k))[:, None]
                           for m in range(k, c.shape[1])) for k in (1, 2, 3))

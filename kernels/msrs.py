@@ -49,8 +49,12 @@ Method (branch-free, fixed iteration counts, vmappable over paths of equal P):
    keeps its own limits at the speeds it actually sees (closed-form position at which
    the S-curve passes a speed, ``scurve_pos``; ``admits``; the trials and the
    speeds each cell admits them up to depend on the caps only and are computed before
-   the pass scans). ``chunk_merge``: on those
-   node speeds, and on the original passes' ones (the faster plan is kept), a dynamic
+   the pass scans; a step also takes the original passes' step from the same node, so
+   the speeds are >= the original passes' ones without separate passes on the split
+   cells: one forward and one backward scan). ``chunk_merge``: on those node
+   speeds (one run; a second run on the original passes' speeds, kept until
+   2026-12-20, gave a mean gain of 2.585 instead of 2.551 % on the 50 benchmark paths
+   for twice the merge work), a dynamic
    programme picks the fastest split into single cells (one spline each) and chunks of
    2..MERGE cells (one spline each, same trials and check; its states come from an
    associative min-plus scan, the traceback from pointer doubling: log P depth).
@@ -142,11 +146,11 @@ def _select(c: Array, a, b):
     return jax.tree.map(lambda x, y: jnp.where(c, x, y), a, b)
 
 
-def _passes(cl: CellLimits, ncap: Array, w0: Array, lims: tuple, cjc: Array):
-    """Node speeds (P+1,) and the levels used: U (P, K), Limits (P, K)."""
+def _levels(cl: CellLimits, ncap: Array, lims: tuple, cjc: Array) -> tuple[Array, Limits]:
+    """Speed levels of the node passes: U (P, K) (``LEVELS`` of the larger node cap of
+    each cell) and the cell limits at them, Limits (P, K)."""
     U = jnp.maximum(ncap[:-1], ncap[1:])[:, None] * jnp.asarray(LEVELS, cl.h.dtype)
-    L = speed_limits(cl.B[:, None], U, *lims, cjc)  # (P, K)
-    return node_speeds(cl.h, L, U, ncap, w0), (U, L)
+    return U, speed_limits(cl.B[:, None], U, *lims, cjc)
 
 
 def _plan_of(w: Array, cl: CellLimits, lam: Array, lims: tuple, cjc: Array,
@@ -166,21 +170,21 @@ def _node_caps(cl: CellLimits, stops: Array, w0: Array, params: MSRSParams) -> A
 
 def _original(breaks, cl: CellLimits, stops, w0, lims: tuple, params: MSRSParams) -> Plan:
     """Original MSRS on cells cl."""
-    w, lev = _passes(cl, _node_caps(cl, stops, w0, params), w0, lims, params.cjc)
-    return _plan_of(w, cl, breaks, lims, params.cjc, Limits(*([jnp.zeros((0,))] * 4)),
-                    levels=lev)
+    ncap = _node_caps(cl, stops, w0, params)
+    U, L = _levels(cl, ncap, lims, params.cjc)
+    return _plan_of(node_speeds(cl.h, L, U, ncap, w0), cl, breaks, lims, params.cjc,
+                    Limits(*([jnp.zeros((0,))] * 4)), levels=(U, L))
 
 
 def _improved(breaks, cl: CellLimits, stops, w0, rounds: int, lims: tuple,
               params: MSRSParams) -> Plan:
-    """Improved MSRS on cells cl: the faster chunk merge (``chunk_merge``) on the node
-    speeds of the original passes and of ``chunk_speeds`` (on the latter a single cell
-    need not fit, and the merge may find no plan), then ``rounds`` greedy rounds; the
-    caller compares the result with the original plan."""
+    """Improved MSRS on cells cl: the chunk merge (``chunk_merge``) on the node speeds of
+    ``chunk_speeds`` (a single cell need not fit, and the merge may find no plan), then
+    ``rounds`` greedy rounds; the caller compares the result with the original plan."""
     grid = speed_grid(cl.V)
     tab = speed_table(cl.B, grid, lims, params.cjc)  # (P, K)
     ncap = _node_caps(cl, stops, w0, params)
-    w, lev = _passes(cl, ncap, w0, lims, params.cjc)
+    lev = _levels(cl, ncap, lims, params.cjc)
     G = cl.h.shape[0]
     gridG = jnp.broadcast_to(grid, (G, grid.shape[0]))
 
@@ -202,17 +206,10 @@ def _improved(breaks, cl: CellLimits, stops, w0, rounds: int, lims: tuple,
     inner = jnp.concatenate([~stops[1:-1], jnp.zeros((1,), bool)])  # (P,): node i+1
     up = chunk_tables(tab, cl, inner, True, False, MERGE)
     dn = chunk_tables(tab, cl, inner, False, True, MERGE)
-
-    def run_on(ws):
-        b = _plan_of(ws, cl, breaks, lims, params.cjc, tab, levels=lev)
-        b = b._replace(pk=b.pk._replace(time=jnp.where(b.pk.fits, b.pk.time, BIG)))
-        return _run_plan(b, cl, tab, grid, breaks, ncap, stops, up, dn)
-
-    # both node speed sets in one vmapped run: one copy of its loops (single-path
-    # latency and compile time), the same work under an outer vmap
-    runs = jax.vmap(run_on)(jnp.stack([w, chunk_speeds(w, up, dn, grid, ncap, w0)]))
-    r0, r1 = (jax.tree.map(lambda x, i=i: x[i], runs) for i in (0, 1))
-    run = _select(r1[0].fits & (r1[0].time < r0[0].time), r1, r0)  # on w every cell fits
+    b = _plan_of(chunk_speeds(up, dn, grid, ncap, w0, cl.h, lev[1], lev[0]), cl, breaks,
+                 lims, params.cjc, tab, levels=lev)
+    b = b._replace(pk=b.pk._replace(time=jnp.where(b.pk.fits, b.pk.time, BIG)))
+    run = _run_plan(b, cl, tab, grid, breaks, ncap, stops, up, dn)
     state = (*run, run[0])
     for _ in range(rounds):  # unrolled: rounds is small and static
         state = one_round(state)
@@ -290,7 +287,9 @@ def plan_law(breaks: Array, coefs: Array, stops: Array, vmax: Array, amax: Array
     if mode == "improved":
         rb, rc, rs = refine(breaks, coefs, stops)
         imp = _improved(rb, _cells(rb, rc, lims, samples), rs, w0, rounds, lims, params)
-        use = imp.fits & (imp.time < orig.time)
+        # a margin over rounding: the law's piece durations need not sum to the bit
+        # to the spline times, so a tie could come out slower than original
+        use = imp.fits & (imp.time < orig.time * (1 - 1e-12))
         best = _select(use, spl_of(imp, G), best)
         fits = jnp.where(use, imp.fits, orig.fits)
     law = time_law(best)

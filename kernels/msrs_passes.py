@@ -15,14 +15,19 @@ from jaxdex.kernels.msrs_scurve import reach, scurve_pos
 LEVELS = (1.0, 0.95, 0.9, 0.85, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1)
 
 
+def pass_step(w: Array, h: Array, A: Array, J: Array, U: Array, cap: Array) -> Array:
+    """One step of the node passes: the speed (capped by cap) reached from w over a cell
+    of length h, the best of min(U_k, reach with the limits A_k, J_k valid up to U_k)."""
+    return jnp.minimum(cap, jnp.max(jnp.minimum(U, reach(w, h[..., None], A, J)), axis=-1))
+
+
 def node_speeds(h: Array, lim: Limits, top: Array, ncap: Array, w0: Array) -> Array:
     """Forward (up limits) / backward (down limits) passes: node speeds w (P+1,) with
     w_0 = min(w0, ncap_0), w_P = 0. lim (P, K): limits of each cell valid at speeds up
     to top (P, K) (speed levels); a step takes the best level, min(top, reach)."""
 
     def step(w, xs):
-        hi, Ai, Ji, ui, cap = xs
-        wn = jnp.minimum(cap, jnp.max(jnp.minimum(ui, reach(w, hi[None], Ai, Ji))))
+        wn = pass_step(w, *xs)
         return wn, wn
 
     w_start = jnp.minimum(w0, ncap[0])
@@ -99,25 +104,37 @@ def _umax(ch: Chunks, grid: Array, A: Array, J: Array, k: Array) -> Array:
     for offsets outside the chunk). ch.cA, ch.cJ (..., M, Mj, K), ch.cV (..., M, Mj):
     the tables of the cells of each chunk (masks, not gathers: XLA fuses them into one
     loop; a gather of a 13-level window around k was 2-3x slower than the 40-level
-    mask). Independent of the speeds, so the passes compute it before their scans."""
+    mask; testing every 2nd / 4th level only cut the mean gain 2.55 -> 2.33 / 1.79 %).
+    The masks cover the M (M + 1) / 2 cells inside the chunks only (static slices per
+    chunk size). Independent of the speeds, so the passes compute it before their
+    scans."""
     M = ch.cV.shape[-1]
     ls = jnp.arange(grid.shape[0])
-    adm = ((ch.cA[..., :, None, :, :] >= A[..., None, None]) &
-           (ch.cJ[..., :, None, :, :] >= J[..., None, None]) &
-           (ls <= k[..., None, None]))  # (..., M, T, Mj, K)
-    umax = jnp.minimum(jnp.max(jnp.where(adm, grid, 0.0), axis=-1),
-                       ch.cV[..., :, None, :])  # (..., M, T, Mj)
-    inside = jnp.arange(M)[:, None] >= jnp.arange(M)[None, :]  # (M, Mj): j in chunk m
-    return jnp.where(inside[:, None, :], umax, BIG)
+    out = []
+    for m in range(M):  # chunk of m + 1 cells: its cells j <= m
+        a, j_, kk = A[..., m, :, None, None], J[..., m, :, None, None], k[..., m, :, None, None]
+        adm = ((ch.cA[..., m, None, :m + 1, :] >= a) & (ch.cJ[..., m, None, :m + 1, :] >= j_)
+               & (ls <= kk))  # (..., T, m + 1, K)
+        u = jnp.minimum(jnp.max(jnp.where(adm, grid, 0.0), axis=-1),
+                        ch.cV[..., m, None, :m + 1])  # (..., T, m + 1)
+        out.append(jnp.concatenate(
+            [u, jnp.full(u.shape[:-1] + (M - m - 1,), BIG, u.dtype)], axis=-1))
+    return jnp.stack(out, axis=-3)  # (..., M, T, Mj)
 
 
 def _admits_u(umax: Array, x: Array, v0: Array, v1: Array, A: Array, J: Array) -> Array:
     """The S-curves v0 -> v1 (..., M, T) with limits A, J keep every cell's own limits:
     each cell j is left (x (..., M, Mj): distance from the slow end to its far side)
-    before the speed passes umax (..., M, T, Mj) (``_umax``)."""
-    v0_, v1_, A_, J_ = (y[..., None] for y in (v0, v1, A, J))
-    pos = scurve_pos(v0_, v1_, A_, J_, jnp.minimum(umax, v1_))
-    return jnp.all((umax >= v1_) | (pos >= x[..., None, :] * (1 + 1e-12)), axis=-1)
+    before the speed passes umax (..., M, T, Mj) (``_umax``). Only the cells j <= m of
+    the chunk of m + 1 cells are evaluated (static slices)."""
+    out = []
+    for m in range(umax.shape[-1]):
+        u = umax[..., m, :, :m + 1]  # (..., T, m + 1)
+        v0_, v1_, A_, J_ = (y[..., m, :, None] for y in (v0, v1, A, J))
+        pos = scurve_pos(v0_, v1_, A_, J_, jnp.minimum(u, v1_))
+        out.append(jnp.all((u >= v1_) | (pos >= x[..., m, None, :m + 1] * (1 + 1e-12)),
+                           axis=-1))
+    return jnp.stack(out, axis=-2)
 
 
 def admits(ch: Chunks, grid: Array, v0: Array, v1: Array, A: Array, J: Array,
@@ -127,8 +144,8 @@ def admits(ch: Chunks, grid: Array, v0: Array, v1: Array, A: Array, J: Array,
     return _admits_u(_umax(ch, grid, A, J, k), ch.x, v0, v1, A, J)
 
 
-def chunk_speeds(w: Array, up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array
-                 ) -> Array:
+def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
+                 h: Array, lim: Limits, top: Array) -> Array:
     """Node speeds (P+1,) of passes whose steps may span 1..M cells with one S-curve
     (zero path acceleration only at its ends, not at the nodes it crosses).
 
@@ -137,11 +154,14 @@ def chunk_speeds(w: Array, up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0:
     cells at a table level at or below the largest speed it may reach. A step reaches
     the best of min(grid_k, reach) (every cell admits level k up to grid_k) and the
     uncapped reach when every cell keeps its own limits at the speeds it sees
-    (``admits``). Starts from the original passes' speeds w (P+1,), so the result is
-    >= w node by node; the forward pass is capped by ncap, the backward one by it."""
+    (``admits``), and at least the step of the original passes (``pass_step``: h (P,),
+    lim, top (P, K) the limits of each cell at its speed levels) from the same node, so
+    the result is >= the original passes' speeds node by node and no separate original
+    passes are needed; the forward pass is capped by ncap, the backward one by the
+    forward one."""
     M = up.H.shape[1]
 
-    def passes(ch, cap, start, base, reverse):
+    def passes(ch, cap, start, LA, LJ, reverse):
         # trials and admitted speeds depend on the caps only: computed for all cells
         # before the scan, which keeps only the speed-dependent part
         bc = lambda a: jnp.broadcast_to(a[:, None], (a.shape[0], M) + a.shape[1:])  # noqa: E731
@@ -150,19 +170,20 @@ def chunk_speeds(w: Array, up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0:
         um = _umax(chb, grid, A, J, k)  # (P, M, T, Mj)
 
         def step(hist, xs):  # hist[m]: speed at the far node of the chunk of m+1 cells
-            H, Vm, ok, x, A, J, gk, um, ci, bi = xs
+            H, Vm, ok, x, A, J, gk, um, ci, hi, ai, ji, ui = xs
             hs = jnp.broadcast_to(hist[:, None], A.shape)
             v = jnp.minimum(reach(hs, H[:, None], A, J), Vm[:, None]) * (1 - 1e-9)
             good = _admits_u(um, x, hs, v, A, J)
             v = jnp.where(good, v, jnp.minimum(v, gk))
+            bi = pass_step(hist[0], hi, ai, ji, ui, BIG)
             wn = jnp.minimum(ci, jnp.maximum(bi, jnp.max(jnp.where(ok[:, None], v, 0.0))))
             return jnp.concatenate([wn[None], hist[:-1]]), wn
 
-        h0 = jnp.zeros((M,), w.dtype).at[0].set(start)
-        xs = (ch.H, ch.Vm, ch.ok, ch.x, A, J, grid[k], um, cap, base)
+        h0 = jnp.zeros((M,), h.dtype).at[0].set(start)
+        xs = (ch.H, ch.Vm, ch.ok, ch.x, A, J, grid[k], um, cap, h, LA, LJ, top)
         return jax.lax.scan(step, h0, xs, reverse=reverse, unroll=UNROLL)[1]
 
     ws = jnp.minimum(w0, ncap[0])
-    wf = jnp.concatenate([ws[None], passes(up, ncap[1:], ws, w[1:], False)])
-    end = jnp.zeros((1,), w.dtype)
-    return jnp.concatenate([passes(dn, wf[:-1], end[0], w[:-1], True), end])
+    wf = jnp.concatenate([ws[None], passes(up, ncap[1:], ws, lim.Au, lim.Ju, False)])
+    end = jnp.zeros((1,), h.dtype)
+    return jnp.concatenate([passes(dn, wf[:-1], end[0], lim.Ad, lim.Jd, True), end])

@@ -355,3 +355,47 @@ def test_chunk_split_dp_and_traceback_match_sequential():
         got = np.asarray(KM._best_split(np.asarray(T)))
         np.testing.assert_array_equal(got, choice)
         np.testing.assert_array_equal(np.asarray(KM._chunk_starts(got)), start)
+
+
+def test_chunk_speeds_at_least_the_original_passes():
+    """The chunk passes take the original passes' step from the same node as one of
+    their options (no separate original passes on the split cells): their node speeds
+    are >= the original passes' ones on the same cells, node by node, and some exceed
+    them (where a chunk reaches further)."""
+    import jax
+    import jax.numpy as jnp
+
+    pl = cubic_spline(random_spline(3))
+    d = msrs.joint_bucket(6)
+    b, c, st = msrs.pad_path(pl, msrs.bucket(pl.pieces), d)
+    lims = tuple(jnp.asarray(msrs.pad_limits(x, d)) for x in (V6, A6, J6))
+
+    def both(b, c, st):
+        prm = K.default_params(c.dtype)
+        rb, rc, rs = K.refine(b, c, st)
+        cl = K._cells(rb, rc, lims, 17)
+        grid = K.speed_grid(cl.V)
+        tab = K.speed_table(cl.B, grid, lims, prm.cjc)
+        w0 = jnp.zeros((), c.dtype)
+        ncap = K._node_caps(cl, rs, w0, prm)
+        U, L = K._levels(cl, ncap, lims, prm.cjc)
+        inner = jnp.concatenate([~rs[1:-1], jnp.zeros((1,), bool)])
+        up = K.chunk_tables(tab, cl, inner, True, False, K.MERGE)
+        dn = K.chunk_tables(tab, cl, inner, False, True, K.MERGE)
+        return (K.node_speeds(cl.h, L, U, ncap, w0),
+                K.chunk_speeds(up, dn, grid, ncap, w0, cl.h, L, U))
+
+    with jax.enable_x64(True):
+        w, ws = (np.asarray(x) for x in jax.jit(both)(b, c, st))
+    assert np.all(ws >= w * (1 - 1e-12))
+    assert np.any(ws > w * (1 + 1e-6))
+
+
+def test_max_ratio_property_matches_1khz_sampling():
+    """Trajectory.max_ratio (the CLI summary's max_limit_ratio) evaluates each sample on
+    its own path cell: on benchmark path 35 a piece of the improved plan crosses inner
+    nodes, and the midpoint cell's polynomial gave 1.23 where 1 kHz sampling gives 1.00."""
+    traj = msrs.plan(cubic_spline(random_spline(35)), V6, A6, J6, mode="improved")
+    *_, rv, ra, rj = limit_ratios(traj)
+    assert traj.max_ratio <= 1.001
+    assert traj.max_ratio == pytest.approx(max(rv, ra, rj), abs=0.01)
