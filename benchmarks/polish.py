@@ -186,6 +186,9 @@ def main(argv: list[str] | None = None) -> int:
         "coefficients at which every phase is still exactly feasible (bisection, 1e-3); "
         "cone_margin: 1 - max |f_t|/(mu f_n) of the planned forces (0.1 by construction: "
         "they are solved at 0.9 mu); check_*: the physics check of the run directory", "",
+    ]
+    lines += summary_table(rows) + [
+        "", "All metrics:", "",
         "| scene | seed | metric | annealed | polished | both |",
         "|---|---|---|---|---|---|",
     ]
@@ -195,6 +198,32 @@ def main(argv: list[str] | None = None) -> int:
             "" if c is None else f"{c:.4g}" for c in cells) + " |")
     (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
     return 0
+
+
+def summary_table(rows: list[dict]) -> list[str]:
+    """Markdown lines: one row per plan, before -> after (annealed -> polished)."""
+    val: dict = {}
+    for r in rows:
+        val.setdefault((r["scene"], r["seed"]), {})[(r["variant"], r["metric"])] = r["value"]
+    out = ["| scene | seed | accepted | force_exact N (annealed -> polished) | change | "
+           "friction_margin | feasible (phases ok) | check nominal pass | check pos / ang "
+           "error (mm / deg) | polish s |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for (sc, sd), v in val.items():
+        def g(var: str, m: str, v: dict = v) -> float:
+            return v.get((var, m), float("nan"))
+
+        fa, fp = g("annealed", "force_exact"), g("polished", "force_exact")
+        out.append(
+            f"| {sc} | {sd} | {g('both', 'accepted'):.0f} | {fa:.2f} -> {fp:.2f} | "
+            f"{100 * (fp / fa - 1):+.1f} % | {g('annealed', 'friction_margin'):.3f} -> "
+            f"{g('polished', 'friction_margin'):.3f} | {g('annealed', 'feasible'):.0f} "
+            f"({g('annealed', 'phases_ok'):.0f}) -> {g('polished', 'feasible'):.0f} "
+            f"({g('polished', 'phases_ok'):.0f}) | {g('annealed', 'check_nominal_pass'):.0f} -> "
+            f"{g('polished', 'check_nominal_pass'):.0f} | "
+            f"{g('annealed', 'check_pos_err_mm'):.2f} / {g('annealed', 'check_ang_err_deg'):.2f}"
+            f" -> {g('polished', 'check_pos_err_mm'):.2f} / "
+            f"{g('polished', 'check_ang_err_deg'):.2f} | {g('both', 'polish_s'):.0f} |")
+    return out
 
 
 def polish_default_steps() -> int:
