@@ -407,8 +407,9 @@ def polish_step(plan: Any, d: dict, out: Path, steps: int | None,
                 mu_margin: float | None = None) -> tuple[Any, dict, dict]:
     """``--polish``: optax refinement of the best plan (jaxdex.polish). Returns (plan, plan
     dict, report); the polished plan replaces the annealed one only when it is accepted
-    (still feasible and not worse), and then the annealed one goes to plan_unpolished.json.
-    A failure of the polisher is reported (stderr, summary.json) and keeps the plan."""
+    (every phase exactly feasible, lower exact total force, friction margin not lower),
+    and then the annealed one goes to plan_unpolished.json. A failure of the polisher is
+    reported (stderr, summary.json) and keeps the plan."""
     from jaxdex import polish
 
     kw: dict[str, Any] = {} if steps is None else {"steps": steps}

@@ -26,15 +26,18 @@ from jaxdex.scene import load_scene
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def problem(tmp_path_factory):
+def _scene_text() -> str:
     text = (ROOT / "configs" / "scenes" / "box_3f_rotate.toml").read_text()
     half = math.radians(12.0) / 2
-    text = text.replace("phases = 16", "phases = 4").replace(
+    return text.replace("phases = 16", "phases = 4").replace(
         "quaternion = [0.9063077870366499, 0.0, 0.0, 0.42261826174069944]",
         f"quaternion = [{math.cos(half)!r}, 0.0, 0.0, {math.sin(half)!r}]")
+
+
+@pytest.fixture(scope="module")
+def problem(tmp_path_factory):
     path = tmp_path_factory.mktemp("scene") / "box4.toml"
-    path.write_text(text)
+    path.write_text(_scene_text())
     return build_problem(load_scene(path), dtype=jnp.float64)
 
 
@@ -137,6 +140,27 @@ def test_rejected_polish_keeps_the_plan(problem, polished):
     assert not res.accepted and res.plan is plan
     assert res.report["after"]["force_exact"] == pytest.approx(
         res.report["before"]["force_exact"], rel=1e-9)
+
+
+def test_load_run_rebuilds_the_plan(problem, polished, tmp_path):
+    """A run directory (scene.toml, plan.json, config.json) gives back the plan's V and
+    its exact forces; a directory without plan.json is a clear ValueError."""
+    import json
+
+    from jaxdex.planjson import plan_to_dict, write_plan
+
+    plan, _ = polished
+    (tmp_path / "scene.toml").write_text(_scene_text())
+    write_plan(tmp_path / "plan.json", plan_to_dict(plan))
+    (tmp_path / "config.json").write_text(json.dumps(
+        {"settings": {"mu_margin": None}, "planner": {"dtype": "float64"}}))
+    prob2, plan2 = polish.load_run(tmp_path)
+    assert prob2.static == problem.static
+    assert np.array_equal(plan2.V, plan.V)
+    assert plan2.terms["force_exact"] == pytest.approx(plan.terms["force_exact"], rel=1e-12)
+    (tmp_path / "plan.json").unlink()
+    with pytest.raises(ValueError, match="no plan.json"):
+        polish.load_run(tmp_path)
 
 
 def _exact(problem, plan):
