@@ -50,11 +50,11 @@ Method (branch-free, fixed iteration counts, vmappable over paths of equal P):
    the S-curve passes a speed, ``scurve_pos``; ``admits``; the trials and the
    speeds each cell admits them up to depend on the caps only and are computed before
    the pass scans; a step also takes the original passes' step from the same node, so
-   the speeds are >= the original passes' ones without separate passes on the split
-   cells: one forward and one backward scan). ``chunk_merge``: on those node
-   speeds (one run; a second run on the original passes' speeds, kept until
-   2026-12-20, gave a mean gain of 2.585 instead of 2.551 % on the 50 benchmark paths
-   for twice the merge work), a dynamic
+   the speeds are >= the original passes' ones; the original passes on the split
+   cells run in the same two scans, so a plan has one forward and one backward
+   scan). ``chunk_merge``: on those node speeds, and on the original passes' ones
+   (the faster plan is kept; with this second run the mean gain on the 50 benchmark
+   paths is 2.611 %, without it 2.551 %, and seed 3 lost all of its), a dynamic
    programme picks the fastest split into single cells (one spline each) and chunks of
    2..MERGE cells (one spline each, same trials and check; its states come from an
    associative min-plus scan, the traceback from pointer doubling: log P depth).
@@ -178,9 +178,10 @@ def _original(breaks, cl: CellLimits, stops, w0, lims: tuple, params: MSRSParams
 
 def _improved(breaks, cl: CellLimits, stops, w0, rounds: int, lims: tuple,
               params: MSRSParams) -> Plan:
-    """Improved MSRS on cells cl: the chunk merge (``chunk_merge``) on the node speeds of
-    ``chunk_speeds`` (a single cell need not fit, and the merge may find no plan), then
-    ``rounds`` greedy rounds; the caller compares the result with the original plan."""
+    """Improved MSRS on cells cl: the faster chunk merge (``chunk_merge``) on the node
+    speeds of the original passes and of ``chunk_speeds`` (on the latter a single cell
+    need not fit, and the merge may find no plan), then ``rounds`` greedy rounds; the
+    caller compares the result with the original plan."""
     grid = speed_grid(cl.V)
     tab = speed_table(cl.B, grid, lims, params.cjc)  # (P, K)
     ncap = _node_caps(cl, stops, w0, params)
@@ -206,10 +207,18 @@ def _improved(breaks, cl: CellLimits, stops, w0, rounds: int, lims: tuple,
     inner = jnp.concatenate([~stops[1:-1], jnp.zeros((1,), bool)])  # (P,): node i+1
     up = chunk_tables(tab, cl, inner, True, False, MERGE)
     dn = chunk_tables(tab, cl, inner, False, True, MERGE)
-    b = _plan_of(chunk_speeds(up, dn, grid, ncap, w0, cl.h, lev[1], lev[0]), cl, breaks,
-                 lims, params.cjc, tab, levels=lev)
-    b = b._replace(pk=b.pk._replace(time=jnp.where(b.pk.fits, b.pk.time, BIG)))
-    run = _run_plan(b, cl, tab, grid, breaks, ncap, stops, up, dn)
+
+    def run_on(ws):
+        b = _plan_of(ws, cl, breaks, lims, params.cjc, tab, levels=lev)
+        b = b._replace(pk=b.pk._replace(time=jnp.where(b.pk.fits, b.pk.time, BIG)))
+        return _run_plan(b, cl, tab, grid, breaks, ncap, stops, up, dn)
+
+    # both node speed sets in one vmapped run: one copy of its loops (single-path
+    # latency and compile time), the same work under an outer vmap
+    wc, w = chunk_speeds(up, dn, grid, ncap, w0, cl.h, lev[1], lev[0])
+    runs = jax.vmap(run_on)(jnp.stack([w, wc]))
+    r0, r1 = (jax.tree.map(lambda x, i=i: x[i], runs) for i in (0, 1))
+    run = _select(r1[0].fits & (r1[0].time < r0[0].time), r1, r0)  # on w every cell fits
     state = (*run, run[0])
     for _ in range(rounds):  # unrolled: rounds is small and static
         state = one_round(state)

@@ -145,9 +145,11 @@ def admits(ch: Chunks, grid: Array, v0: Array, v1: Array, A: Array, J: Array,
 
 
 def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
-                 h: Array, lim: Limits, top: Array) -> Array:
+                 h: Array, lim: Limits, top: Array) -> tuple[Array, Array]:
     """Node speeds (P+1,) of passes whose steps may span 1..M cells with one S-curve
-    (zero path acceleration only at its ends, not at the nodes it crosses).
+    (zero path acceleration only at its ends, not at the nodes it crosses), and those
+    of the original passes (``node_speeds``) on the same cells, computed in the same two
+    scans (no scans of their own).
 
     up: tables of the accelerating chunks ending at each cell, dn: of the decelerating
     ones starting there (``chunk_tables``). Trial limits of a chunk: the smallest of its
@@ -156,12 +158,12 @@ def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
     uncapped reach when every cell keeps its own limits at the speeds it sees
     (``admits``), and at least the step of the original passes (``pass_step``: h (P,),
     lim, top (P, K) the limits of each cell at its speed levels) from the same node, so
-    the result is >= the original passes' speeds node by node and no separate original
-    passes are needed; the forward pass is capped by ncap, the backward one by the
-    forward one."""
+    the result is >= the original passes' speeds node by node; the forward passes are
+    capped by ncap, the backward ones by their forward ones. Returns (chunk speeds,
+    original passes' speeds)."""
     M = up.H.shape[1]
 
-    def passes(ch, cap, start, LA, LJ, reverse):
+    def passes(ch, cap, pcap, start, LA, LJ, reverse):
         # trials and admitted speeds depend on the caps only: computed for all cells
         # before the scan, which keeps only the speed-dependent part
         bc = lambda a: jnp.broadcast_to(a[:, None], (a.shape[0], M) + a.shape[1:])  # noqa: E731
@@ -169,21 +171,25 @@ def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
         A, J, k = trials(chb, grid, jnp.minimum(cap[:, None], ch.Vm))  # (P, M, T)
         um = _umax(chb, grid, A, J, k)  # (P, M, T, Mj)
 
-        def step(hist, xs):  # hist[m]: speed at the far node of the chunk of m+1 cells
-            H, Vm, ok, x, A, J, gk, um, ci, hi, ai, ji, ui = xs
+        def step(carry, xs):  # hist[m]: speed at the far node of the chunk of m+1 cells
+            hist, wp = carry
+            H, Vm, ok, x, A, J, gk, um, ci, pc, hi, ai, ji, ui = xs
             hs = jnp.broadcast_to(hist[:, None], A.shape)
             v = jnp.minimum(reach(hs, H[:, None], A, J), Vm[:, None]) * (1 - 1e-9)
             good = _admits_u(um, x, hs, v, A, J)
             v = jnp.where(good, v, jnp.minimum(v, gk))
             bi = pass_step(hist[0], hi, ai, ji, ui, BIG)
             wn = jnp.minimum(ci, jnp.maximum(bi, jnp.max(jnp.where(ok[:, None], v, 0.0))))
-            return jnp.concatenate([wn[None], hist[:-1]]), wn
+            wp = pass_step(wp, hi, ai, ji, ui, pc)  # the original passes
+            return (jnp.concatenate([wn[None], hist[:-1]]), wp), (wn, wp)
 
         h0 = jnp.zeros((M,), h.dtype).at[0].set(start)
-        xs = (ch.H, ch.Vm, ch.ok, ch.x, A, J, grid[k], um, cap, h, LA, LJ, top)
-        return jax.lax.scan(step, h0, xs, reverse=reverse, unroll=UNROLL)[1]
+        xs = (ch.H, ch.Vm, ch.ok, ch.x, A, J, grid[k], um, cap, pcap, h, LA, LJ, top)
+        return jax.lax.scan(step, (h0, start), xs, reverse=reverse, unroll=UNROLL)[1]
 
     ws = jnp.minimum(w0, ncap[0])
-    wf = jnp.concatenate([ws[None], passes(up, ncap[1:], ws, lim.Au, lim.Ju, False)])
+    wf, pf = passes(up, ncap[1:], ncap[1:], ws, lim.Au, lim.Ju, False)
+    wf, pf = (jnp.concatenate([ws[None], x]) for x in (wf, pf))
     end = jnp.zeros((1,), h.dtype)
-    return jnp.concatenate([passes(dn, wf[:-1], end[0], lim.Ad, lim.Jd, True), end])
+    wb, pb = passes(dn, wf[:-1], pf[:-1], end[0], lim.Ad, lim.Jd, True)
+    return jnp.concatenate([wb, end]), jnp.concatenate([pb, end])
