@@ -230,6 +230,9 @@ def build_problem(
     eta0 = np.stack(etas)
     twists = np.asarray(montana.symbol_twists(dim, float(ps.v_max), float(ps.w_max)))
     sliding = (np.abs(twists[:, :2]).sum(1) > 0) & (np.abs(twists[:, 2:]).sum(1) == 0)
+    if not ps.sliding:  # the scene's alphabet without the sliding symbols (hold stays 0)
+        symbols = tuple(x for x, sl in zip(symbols, sliding, strict=True) if not sl)
+        twists, sliding = twists[~sliding], sliding[~sliding]
     pos, quat = object_path(scene, n, start, goal)
     times = float(ps.phase_time) * np.arange(n + 1)
 

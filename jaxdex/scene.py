@@ -111,6 +111,8 @@ for curved objects).
 when its ``--chains`` / ``--steps`` are not given), ``phases`` (int >= 1, default 16),
 ``substeps`` (RK4 substeps per phase, int >= 1, default 8), ``v_max`` (sliding speed,
 m/s, > 0, default 0.02), ``w_max`` (rolling rate, rad/s, > 0, default 2.0),
+``sliding`` (true / false, default true; false removes the sliding symbols (+-vx, +-vy;
+2D +-v) from the annealing alphabet: agents then only hold and roll),
 ``phase_time`` (s, > 0, default 0.25), and the energy weights (>= 0): ``Kc`` collision
 (default 100), ``Ke`` equilibrium (10), ``Kf`` force sum (0.01 per N), ``Kg`` symbol
 changes (0.1), ``Kw`` workspace (10), ``Kgoal`` goal contacts (10), ``Krel``
@@ -137,13 +139,14 @@ CONTACT_TOL = 1e-3  # m, contact points must lie this close to the surface
 PENETRATION_TOL = 1e-6  # m
 QUAT_TOL = 1e-3  # accepted deviation of |q| from 1 (then normalised)
 
-PLANNER_DEFAULTS: dict[str, float | int] = {
+PLANNER_DEFAULTS: dict[str, float | int | bool] = {
     "chains": 1024,
     "steps": 1000,
     "phases": 16,
     "substeps": 8,
     "v_max": 0.02,
     "w_max": 2.0,
+    "sliding": True,
     "phase_time": 0.25,
     "Kc": 100.0,
     "Ke": 10.0,
@@ -254,6 +257,7 @@ class PlannerSpec:
     substeps: int = 8
     v_max: float = 0.02
     w_max: float = 2.0
+    sliding: bool = True
     phase_time: float = 0.25
     Kc: float = 100.0
     Ke: float = 10.0
@@ -504,6 +508,10 @@ def parse_scene(
                 vals[k] = V.integer(f"planner.{k}", v, 1)
             elif k in ("v_max", "w_max", "phase_time"):
                 vals[k] = V.number(f"planner.{k}", v, lo=0.0, strict=True)
+            elif k == "sliding":
+                if not isinstance(v, bool):
+                    raise V.err(f"planner.{k}", v, "true or false")
+                vals[k] = v
             else:
                 vals[k] = V.number(f"planner.{k}", v, lo=0.0)
         planner = PlannerSpec(**vals)
