@@ -210,6 +210,7 @@ BAD = [
     ("zero_chains", 3, _set("planner", {"chains": 0}), "planner.chains"),
     ("steps_not_int", 3, _set("planner", {"steps": "many"}), "planner.steps"),
     ("negative_weight", 3, _set("planner", {"Kf": -1.0}), "planner.Kf"),
+    ("sliding_not_bool", 3, _set("planner", {"sliding": 1}), "planner.sliding"),
     ("zero_phase_time", 2, _set("planner", {"phase_time": 0.0}), "planner.phase_time"),
     ("tips_overlap", 2, _set("agents[1].contact", [-0.04, 0.004]), "agents[1].contact"),
     ("tip_in_obstacle", 3, _set("obstacles[1].position", [0.0, -0.05, 0.1]),
@@ -234,6 +235,20 @@ def test_bases_are_valid():
     assert len(BAD) >= 25
     s3, s2 = parse_scene(base(3), "b3"), parse_scene(base(2), "b2")
     assert s3.dim == 3 and s2.dim == 2 and s2.task.kind == "object_manipulation"
+
+
+@pytest.mark.parametrize("dim", [3, 2])
+def test_sliding_off_removes_the_sliding_symbols(dim):
+    from jaxdex.problem import build_problem
+
+    on = build_problem(parse_scene(base(dim), "on"))
+    off = build_problem(parse_scene(_set("planner", {"sliding": False})(base(dim)), "off"))
+    assert off.static.symbols == tuple(x for x in on.static.symbols if "v" not in x)
+    assert off.static.symbols[0] == "0" and off.static.n_symbols == (5 if dim == 3 else 3)
+    assert np.asarray(on.arrays.sliding).sum() == (4 if dim == 3 else 2)
+    assert not np.asarray(off.arrays.sliding).any()
+    keep = [on.static.symbols.index(x) for x in off.static.symbols]
+    np.testing.assert_array_equal(off.arrays.twists, np.asarray(on.arrays.twists)[keep])
 
 
 def test_file_errors(tmp_path):
