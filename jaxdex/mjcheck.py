@@ -60,8 +60,9 @@ line through the two rolling contacts (simulated minus planned object angular ve
 for a sphere held at two stuck points that rotation is a free mode, resisted only by
 their torsional friction, so nothing makes the planned slip happen. That is the plan's
 defect (the check reproduces what a real hand would do), not the simulator's. The
-sphere scene now makes sliding negligible (v_max 1e-4): 7/10 seeds pass nominally
-(benchmarks/results/plan_seeds.s7.md).
+sphere scene now plans without sliding (``planner.sliding = false``): 10/10 seeds pass
+nominally, worst 0.39 deg (benchmarks/results/plan_seeds.s7e.md; with the stopgap
+v_max 1e-4, sliding symbols kept as holds on the friction-cone edge: 7/10, s7.md).
 
 Fingertip contacts are soft-finger contacts (condim 4): besides the friction cone, a
 torsional friction torque about the normal up to ``(2/3) mu a f_n`` (uniform pressure on
