@@ -807,9 +807,9 @@ def _max_step(pre, T, c, dy, q, s):
     return _kmin(jnp.minimum(t_q, t_s))
 
 
-def _newton(pre, y0, bars, cpl, rho, eps2, reg, correct=True, adapt=False, tol=None,
-            tau=0.8):
-    """Penalty-barrier Newton iterations from y0 (nv,k,B); bars (T,B), cpl (T,) 0/1.
+def _newton(pre, y0, bars, cpl, rho, eps2, reg, tau, correct=True, adapt=False, tol=None):
+    """Penalty-barrier Newton iterations from y0 (nv,k,B); bars (T,B), cpl (T,) 0/1;
+    tau: fraction of the way to the cone boundary a step may go (RelaxedParams.tau).
 
     Minimises, per problem, sum_i [||y_i|| - bar log(mu^2 c^2 - |t|^2) - bar log(c - f_min)]
     + rho/2 ||G y + w||^2 (ray contacts: lam |d| - bar log(lam - f_min)), one damped Newton
@@ -985,8 +985,8 @@ def _ystar(cfg, theta, y0, bars, cpl):
 
 def _ystar_fwd(cfg, theta, y0, bars, cpl):
     pre = _setup(*theta[:8], cfg.planar)
-    y = _newton(pre, y0, bars, cpl, theta[8], theta[9], theta[10], not cfg.smooth,
-                _ADAPT and not cfg.smooth, theta[11] if _BEST else None, theta[12])
+    y = _newton(pre, y0, bars, cpl, theta[8], theta[9], theta[10], theta[12], not cfg.smooth,
+                _ADAPT and not cfg.smooth, theta[11] if _BEST else None)
     r = _resid(pre["G"], pre["w"], [y[v] for v in range(y.shape[0])])
     rn = jnp.sqrt(sum(x * x for x in r))
     bar = jnp.where(cpl[-1] > 0, jnp.maximum(bars[-1], _KAPPA * rn), bars[-1])
