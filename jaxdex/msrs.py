@@ -189,20 +189,30 @@ def pad_limits(lim: np.ndarray, d: int) -> np.ndarray:
     return out
 
 
-def pad_path(p: PPath, cells: int, joints: int | None = None
+def coef_count(p: PPath) -> int:
+    """Polynomial coefficients the kernel needs for path p: 4 when every piece is cubic
+    (its cell bounds are then exact without samples), else all of them."""
+    return 4 if not np.any(p.coefs[:, 4:]) else p.coefs.shape[1]
+
+
+def pad_path(p: PPath, cells: int, joints: int | None = None, coefs_n: int | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """breaks (cells+1,), coefs (cells, 6, joints), stops (cells+1,): the path padded with
-    empty cells at the end (and zero joints)."""
+    """breaks (cells+1,), coefs (cells, D, joints), stops (cells+1,): the path padded with
+    empty cells at the end (and zero joints); D = coefs_n, default ``coef_count(p)``."""
     P = p.pieces
     if cells < P:
         raise ValueError("cells < path pieces")
     d = max(p.dof, joints or 0)
+    D = coef_count(p) if coefs_n is None else coefs_n
+    if D < coef_count(p):
+        raise ValueError("coefs_n drops non-zero coefficients")
     breaks = np.full(cells + 1, p.breaks[-1])
     breaks[:P + 1] = p.breaks
     stops = np.ones(cells + 1, bool)
     stops[:P + 1] = p.stops
-    coefs = np.zeros((cells, p.coefs.shape[1], d))
-    coefs[:P, :, :p.dof] = p.coefs
+    coefs = np.zeros((cells, D, d))
+    n = min(D, p.coefs.shape[1])
+    coefs[:P, :n, :p.dof] = p.coefs[:, :n]
     # the end point: the last piece at its full length
     last = p.coefs[-1]
     x = p.breaks[-1] - p.breaks[-2]
@@ -329,7 +339,8 @@ def plan_batch(paths: Sequence[PPath], vmax: Any, amax: Any, jmax: Any, *,
         raise user_error("msrs", "paths", [p.dof for p in paths], "the same number of joints")
     cells = bucket(max(p.pieces for p in paths))
     dj = joint_bucket(d)
-    padded = [pad_path(p, cells, dj) for p in paths]
+    D = max(coef_count(p) for p in paths)
+    padded = [pad_path(p, cells, dj, D) for p in paths]
     stack = [np.stack([x[i] for x in padded]) for i in range(3)]
     lims = [pad_limits(np.broadcast_to(np.asarray(x, np.float64), (B, d)), dj)
             for x in (vmax, amax, jmax)]

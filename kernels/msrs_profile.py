@@ -73,8 +73,13 @@ def _safe_div(a: Array, b: Array) -> Array:
 
 
 def derivative_bounds(breaks: Array, coefs: Array, samples: int = 17) -> tuple[Array, Array]:
-    """h (P,) and rigorous bounds B (P, 5, d) [q'+, q'-, q''+, q''-, |q'''|] on every cell."""
+    """h (P,) and rigorous bounds B (P, 5, d) [q'+, q'-, q''+, q''-, |q'''|] on every cell.
+
+    coefs (P, D, d): for D <= 4 (cubic pieces) the two ends and the vertex of q' give the
+    exact bounds, so ``samples`` (spacing of the sampled maxima) only matters for D > 4."""
     h = breaks[1:] - breaks[:-1]
+    if coefs.shape[-2] <= 4:
+        samples = 2
     s = jnp.linspace(0.0, 1.0, samples, dtype=coefs.dtype)
     x = h[:, None] * s  # (P, S)
     c = coefs
