@@ -417,6 +417,8 @@ def _throughput_table(rows) -> list[str]:
 
 
 def write_md(path, rows, host, stamp, args, n_study) -> None:
+    from jaxdex.kernels.force import SUB_TILE
+
     cmd = "benchmarks/force.py" + (" --quick" if args.quick else "") + (
         " --throughput-only" if args.throughput_only else "")
     lines = [
@@ -439,7 +441,8 @@ def write_md(path, rows, host, stamp, args, n_study) -> None:
         "Throughput: 3D k = 3 problems (the study's set, repeated to the batch), float32 unless "
         "stated. Layout `tile = 0 (wide)`: the flattened batch as one vectorised problem; "
         "`tile = T`: solve_relaxed(..., tile=T), chunks of T problems one after another under "
-        "lax.map, each a vmap over 16-problem sub-tiles; `devices = D`: solve_relaxed(..., "
+        f"lax.map, each a vmap over {SUB_TILE}-problem sub-tiles; `devices = D`: "
+        "solve_relaxed(..., "
         "devices=D), the batch split over D CPU devices (one per core, "
         "jaxdex.jaxsetup.use_host_devices), each solving its share in the tile layout. The "
         "best layout is chosen by wall time. Clarabel is re-timed on "

@@ -442,7 +442,7 @@ def solve_relaxed(
     return jax.tree.map(lambda a: a.reshape(lead + a.shape[1:]), out)
 
 
-SUB_TILE = 16
+SUB_TILE = 64
 """Problems per vectorised sub-tile of a ``tile`` chunk (see ``solve_relaxed``)."""
 
 
@@ -676,8 +676,8 @@ def _setup(points, normals, mu, wrench, com, f_min, slip, active, planar):
 
     axes = (t1, t2, n)
     cols = [jnp.concatenate([e, cross(rel, e) / L[None, None]], 0) for e in axes]  # (6,k,B)
-    rows = [0, 1, 5] if planar else list(range(6))
-    cols = [col[jnp.array(rows)] for col in cols]
+    if planar:  # static row selection (fx, fy, tz)
+        cols = [jnp.concatenate([col[:2], col[5:]], 0) for col in cols]
     g_ray = sum(d_loc[j][None] * cols[j] for j in range(3))
     slots = [0, 2] if planar else [0, 1, 2]
     G = []
@@ -690,7 +690,7 @@ def _setup(points, normals, mu, wrench, com, f_min, slip, active, planar):
         G.append(jnp.where(act[None], col, 0.0))
     return dict(
         G=jnp.stack(G),
-        w=wl[jnp.array(rows)] / scale[None],
+        w=(jnp.concatenate([wl[:2], wl[5:]], 0) if planar else wl) / scale[None],
         mu=mu,
         fm=fm / scale[None],
         dlen=_norm(d_loc, 0),
@@ -829,8 +829,10 @@ def _newton(pre, y0, bars, cpl, rho, eps2, reg, tau, correct=True, adapt=False, 
     ridge = 1.0 / rho
     one = jnp.ones_like(mu)
     # G G^T (regularised, factored once) for the exact linearised-equilibrium correction
-    GGa = _ksum(sum(G[v][:, None] * G[v][None] for v in range(nv)))  # (m,m,B)
-    GG = [[GGa[i, j] for j in range(m)] for i in range(m)]
+    GG = [[None] * m for _ in range(m)]  # lower triangle entry by entry (B,)
+    for i in range(m):
+        for j in range(i + 1):
+            GG[i][j] = GG[j][i] = _ksum(sum(G[v][i] * G[v][j] for v in range(nv)))
     tr = sum(GG[i][i] for i in range(m))
     dreg = (jnp.maximum(reg, _GREG * eps) * tr / m + tiny)
     for i in range(m):
@@ -1020,7 +1022,8 @@ def _ipm_solve(theta, init_f, bar0, bar_end, bar_warm, tol, eps, iters, planar, 
     """Barrier Newton solve of flattened problems (batch-first theta); RelaxedResult."""
     cfg = _Cfg(bool(planar), bool(smooth))
     dt = theta[0].dtype
-    pre0 = _setup(*jax.lax.stop_gradient(theta[:8]), cfg.planar)
+    pre = _setup(*theta[:8], cfg.planar)
+    pre0 = jax.lax.stop_gradient(pre)
     nv = pre0["G"].shape[0]
     act, fm, scale = pre0["act"], pre0["fm"], pre0["scale"]
     if init_f is None:
@@ -1048,7 +1051,6 @@ def _ipm_solve(theta, init_f, bar0, bar_end, bar_warm, tol, eps, iters, planar, 
     bars = start[None] * (bar_end / start)[None] ** frac[:, None]  # (T,B)
     cpl = (jnp.arange(iters) < n_s).astype(dt)
     y = _ystar(cfg, theta, y0, bars, cpl)
-    pre = _setup(*theta[:8], cfg.planar)
     # local forces (3 components, newtons) -> world
     if cfg.planar:
         fl = [y[0], jnp.zeros_like(y[0]), y[1]]

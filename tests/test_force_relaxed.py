@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jaxdex.kernels.force import default_params, solve_relaxed
+from jaxdex.kernels.force import SUB_TILE, default_params, solve_relaxed
 
 from jaxdex.force import random_problems, solve_exact
 
@@ -116,22 +116,22 @@ def test_batch_axes_warm_start_and_dtype():
     np.testing.assert_allclose(np.asarray(r32.total)[ok], np.asarray(flat.total)[ok], rtol=1e-2)
 
 
-@pytest.mark.parametrize("tile", [3, 32])
+@pytest.mark.parametrize("tile", [3, 2 * SUB_TILE])
 def test_tiled_layout_matches_wide(tile):
-    """Warm start on batch axes (2, 20): 40 problems padded to a multiple of ``tile``,
-    chunks under lax.map (tile 32: each a vmap over two 16-problem sub-tiles) give the
+    """Warm start on batch axes (2, 75): 150 problems padded to a multiple of ``tile``,
+    chunks under lax.map (tile 2 SUB_TILE: each a vmap over two sub-tiles) give the
     wide solve's results."""
-    pr = random_problems(5, 40, 3)
+    pr = random_problems(5, 150, 3)
     args = (pr["points"], pr["normals"], pr["mu"], pr["wrench"], pr["com"], pr["f_min"])
     cold = solve(*args, None, None, default_params(), iters=IT)
     pert = list(args)
     pert[3] = pert[3] * 1.02
     wide = solve(*pert, None, None, default_params(), iters=5, init=(cold.forces, cold.dual))
-    shaped = [a.reshape((2, 20) + a.shape[1:]) for a in pert]
-    init = tuple(a.reshape((2, 20) + a.shape[1:]) for a in (cold.forces, cold.dual))
+    shaped = [a.reshape((2, 75) + a.shape[1:]) for a in pert]
+    init = tuple(a.reshape((2, 75) + a.shape[1:]) for a in (cold.forces, cold.dual))
     tiled = solve(*shaped, None, None, default_params(), iters=5, init=init, tile=tile)
-    assert tiled.forces.shape == (2, 20, 3, 3)
-    tiled = jax.tree.map(lambda a: a.reshape((40,) + a.shape[2:]), tiled)
+    assert tiled.forces.shape == (2, 75, 3, 3)
+    tiled = jax.tree.map(lambda a: a.reshape((150,) + a.shape[2:]), tiled)
     assert np.array_equal(np.asarray(tiled.feasible), np.asarray(wide.feasible))
     np.testing.assert_allclose(np.asarray(tiled.total), np.asarray(wide.total), rtol=1e-7)
     np.testing.assert_allclose(np.asarray(tiled.forces), np.asarray(wide.forces), rtol=1e-6,
