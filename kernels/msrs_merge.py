@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 from jaxdex.kernels.msrs_law import Plan
-from jaxdex.kernels.msrs_passes import Chunks, admits, trials
+from jaxdex.kernels.msrs_passes import Chunks, admits, shift, trials
 from jaxdex.kernels.msrs_profile import BIG, UNROLL, CellLimits, Limits, table_lookup
 from jaxdex.kernels.msrs_scurve import scurve_dist, scurve_time
 
@@ -136,21 +136,24 @@ def chunk_merge(base: Plan, up: Chunks, dn: Chunks, grid: Array):
     P, M = up.H.shape
     w = base.w
     ar = jnp.arange(P)
-    ms = jnp.arange(M)
-    f = jnp.maximum(ar[:, None] - ms, 0)  # (P, M) first cell of the chunk of m+1 cells
-    g = lambda a: a[f, ms]  # noqa: E731  the decelerating chunks ending at i
-    ws, we = w[f], jnp.broadcast_to(w[ar + 1][:, None], f.shape)
+    # f = max(i - m, 0): the first cell of the chunk of m+1 cells ending at i (static
+    # slices, not gathers); g: the decelerating chunks (starting at f) ending at i
+    f = lambda a: jnp.stack([shift(a, m, False) for m in range(M)], axis=1)  # noqa: E731
+    g = lambda a: jnp.stack([shift(a[:, m], m, False) for m in range(M)], axis=1)  # noqa: E731
+    ws, we = f(w[:-1]), jnp.broadcast_to(w[1:, None], (P, M))
     rise = we >= ws
     lo, top = jnp.minimum(ws, we), jnp.maximum(ws, we)
     sel = lambda a, b: jnp.where(  # noqa: E731
         rise.reshape(rise.shape + (1,) * (a.ndim - 2)), a, b)
-    bc = lambda a: jnp.broadcast_to(a[:, None], (P, M) + a.shape[1:])  # noqa: E731
-    ch = Chunks(sel(up.A, g(dn.A)), sel(up.J, g(dn.J)), up.H, up.Vm, up.ok,
-                sel(up.x, g(dn.x)), sel(bc(up.cA), dn.cA[f]), sel(bc(up.cJ), dn.cJ[f]),
-                sel(bc(up.cV), dn.cV[f]))
-    A, J, k = trials(ch, grid, top)  # (P, M, T)
+    A, J, k = trials(sel(up.A, g(dn.A)), sel(up.J, g(dn.J)), grid, top)  # (P, M, T)
+    # the cells of the chunk of m+1 cells ending at i: up.c*[i, :m+1] (rising) or those
+    # of the decelerating chunk starting at i - m, dn.c*[i - m, :m+1]
+    cells = tuple(tuple(jnp.where(rise[:, m].reshape((P,) + (1,) * (u.ndim - 1)),
+                                  u[:, :m + 1], shift(d, m, False)[:, :m + 1])
+                        for u, d in ((up.cA, dn.cA), (up.cJ, dn.cJ), (up.cV, dn.cV)))
+                  for m in range(M))
     lo_, top_ = (jnp.broadcast_to(y[..., None], A.shape) for y in (lo, top))
-    ok = admits(ch, grid, lo_, top_, A, J, k)
+    ok = admits(cells, sel(up.x, g(dn.x)), grid, lo_, top_, A, J, k)
     dist = scurve_dist(lo_, top_, A, J)
     md = up.H[..., None]
     T = scurve_time(top_ - lo_, A, J) + jnp.where(

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 from jaxdex.kernels.msrs_profile import BIG, UNROLL, CellLimits, Limits, level
-from jaxdex.kernels.msrs_scurve import reach, scurve_pos
+from jaxdex.kernels.msrs_scurve import reach, reach_consts, scurve_pos
 
 LEVELS = (1.0, 0.95, 0.9, 0.85, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1)
 
@@ -70,63 +70,97 @@ def chunk_tables(tab: Limits, cl: CellLimits, inner: Array, up: bool, ahead: boo
     tA, tJ = (tab.Au, tab.Ju) if up else (tab.Ad, tab.Jd)
     P = tA.shape[0]
     ar = jnp.arange(P)
-    cs, A, J, H, Vm, ok = [ar], [tA], [tJ], [cl.h], [cl.V], [cl.h > 0]
+    sA, sJ, sV = [tA], [tJ], [cl.V]
+    A, J, H, Vm, ok = [tA], [tJ], [cl.h], [cl.V], [cl.h > 0]
     for m in range(1, M):
         c = ar + m if ahead else ar - m
-        cc = jnp.clip(c, 0, P - 1)
-        link = inner[cc - 1] if ahead else inner[cc]  # the node between c and the chunk
-        cs.append(cc)
-        A.append(jnp.minimum(A[-1], tA[cc]))
-        J.append(jnp.minimum(J[-1], tJ[cc]))
-        H.append(H[-1] + cl.h[cc])
-        Vm.append(jnp.minimum(Vm[-1], cl.V[cc]))
-        ok.append(ok[-1] & (c >= 0) & (c < P) & link & (cl.h[cc] > 0))
+        sh = lambda a, m=m: shift(a, m, ahead)  # noqa: E731  a[clip(c)]
+        # the node between c and the chunk (ahead: inner[c - 1]; it differs from
+        # inner[clip(c) - 1] only where c >= P, outside the path)
+        link = shift(inner, m - 1, True) if ahead else sh(inner)
+        sA.append(sh(tA))
+        sJ.append(sh(tJ))
+        sV.append(sh(cl.V))
+        hc = sh(cl.h)
+        A.append(jnp.minimum(A[-1], sA[-1]))
+        J.append(jnp.minimum(J[-1], sJ[-1]))
+        H.append(H[-1] + hc)
+        Vm.append(jnp.minimum(Vm[-1], sV[-1]))
+        ok.append(ok[-1] & (c >= 0) & (c < P) & link & (hc > 0))
     st = lambda xs: jnp.stack(xs, axis=1)  # noqa: E731
     H = st(H)
     Hz = jnp.concatenate([jnp.zeros((P, 1), H.dtype), H[:, :-1]], axis=1)  # (P, M)
     x = H[:, :, None] - Hz[:, None, :] if (ahead or up) else jnp.broadcast_to(
         H[:, None, :], (P, M, M))
-    cs = st(cs)
-    return Chunks(st(A), st(J), H, st(Vm), st(ok), x, tA[cs], tJ[cs], cl.V[cs])
+    return Chunks(st(A), st(J), H, st(Vm), st(ok), x, st(sA), st(sJ), st(sV))
 
 
-def trials(ch: Chunks, grid: Array, top: Array):
+def shift(a: Array, m: int, ahead: bool) -> Array:
+    """a[clip(i + m, 0, P - 1)] (ahead) or a[clip(i - m, 0, P - 1)] along axis 0 (P,
+    ...) by static slices (a gather with these constant indices was the costliest
+    op of a vmapped batch)."""
+    P = a.shape[0]
+    m = min(m, P)
+    if m == 0:
+        return a
+    if ahead:
+        return jnp.concatenate([a[m:], jnp.broadcast_to(a[-1:], (m,) + a.shape[1:])])
+    return jnp.concatenate([jnp.broadcast_to(a[:1], (m,) + a.shape[1:]), a[:P - m]])
+
+
+def trials(tA: Array, tJ: Array, grid: Array, top: Array):
     """Trial limits A, J (..., M, T) and levels k of chunks (..., M) with top speeds top
-    (..., M): the chunk tables at TRIALS levels below the level of top."""
+    (..., M): the chunk tables tA, tJ (..., M, K) (``Chunks.A``, ``Chunks.J``) at
+    TRIALS levels below the level of top."""
     K = grid.shape[0]
     k = jnp.minimum(level(grid, top)[..., None] + jnp.asarray(TRIALS), K - 1)
-    return (jnp.take_along_axis(ch.A, k, -1), jnp.take_along_axis(ch.J, k, -1), k)
+    return (jnp.take_along_axis(tA, k, -1), jnp.take_along_axis(tJ, k, -1), k)
 
 
-def _umax(ch: Chunks, grid: Array, A: Array, J: Array, k: Array) -> Array:
+def chunk_cells(ch: Chunks) -> tuple:
+    """The cells of the chunks of m + 1 cells, m < M: per m the tables cA, cJ
+    (P, m + 1, K) and caps cV (P, m + 1) of the cells at offsets 0..m (``_umax``)."""
+    M = ch.cV.shape[-1]
+    return tuple((ch.cA[:, :m + 1], ch.cJ[:, :m + 1], ch.cV[:, :m + 1]) for m in range(M))
+
+
+def _umax(cells: tuple, grid: Array, A: Array, J: Array, k: Array) -> Array:
     """Per cell of each chunk (..., M, T, Mj): the highest table speed (<= its cap, at
     or above level k) at which the cell admits the trial limits A, J (..., M, T) (BIG
-    for offsets outside the chunk). ch.cA, ch.cJ (..., M, Mj, K), ch.cV (..., M, Mj):
-    the tables of the cells of each chunk (masks, not gathers: XLA fuses them into one
-    loop; a gather of a 13-level window around k was 2-3x slower than the 40-level
-    mask; testing every 2nd / 4th level only cut the mean gain 2.55 -> 2.33 / 1.79 %).
-    The masks cover the M (M + 1) / 2 cells inside the chunks only (static slices per
-    chunk size). Independent of the speeds, so the passes compute it before their
+    for offsets outside the chunk). cells: per chunk size m + 1 the tables cA, cJ
+    (..., m + 1, K) and caps cV (..., m + 1) of its cells (``chunk_cells``; so only the
+    M (M + 1) / 2 cells inside the chunks are tested, and no (..., M, Mj, K) array is
+    built: in the chunk merge its gathers / stacks were the costliest ops of a batch).
+    Masks, not gathers: a gather of a 13-level window around k was 2-3x slower than
+    the 40-level mask; testing every 2nd / 4th level only cut the mean gain 2.55 ->
+    2.33 / 1.79 %. Independent of the speeds, so the passes compute it before their
     scans."""
-    M = ch.cV.shape[-1]
+    M = len(cells)
     ls = jnp.arange(grid.shape[0])
     out = []
-    for m in range(M):  # chunk of m + 1 cells: its cells j <= m
+    for m, (cA, cJ, cV) in enumerate(cells):  # chunk of m + 1 cells: its cells j <= m
         a, j_, kk = A[..., m, :, None, None], J[..., m, :, None, None], k[..., m, :, None, None]
-        adm = ((ch.cA[..., m, None, :m + 1, :] >= a) & (ch.cJ[..., m, None, :m + 1, :] >= j_)
+        adm = ((cA[..., None, :, :] >= a) & (cJ[..., None, :, :] >= j_)
                & (ls <= kk))  # (..., T, m + 1, K)
         u = jnp.minimum(jnp.max(jnp.where(adm, grid, 0.0), axis=-1),
-                        ch.cV[..., m, None, :m + 1])  # (..., T, m + 1)
+                        cV[..., None, :])  # (..., T, m + 1)
         out.append(jnp.concatenate(
             [u, jnp.full(u.shape[:-1] + (M - m - 1,), BIG, u.dtype)], axis=-1))
     return jnp.stack(out, axis=-3)  # (..., M, T, Mj)
 
 
-def _admits_u(umax: Array, x: Array, v0: Array, v1: Array, A: Array, J: Array) -> Array:
+def _admits_u(umax: Array, x: Array, v0: Array, v1: Array, A: Array, J: Array,
+              tri: bool = True) -> Array:
     """The S-curves v0 -> v1 (..., M, T) with limits A, J keep every cell's own limits:
     each cell j is left (x (..., M, Mj): distance from the slow end to its far side)
-    before the speed passes umax (..., M, T, Mj) (``_umax``). Only the cells j <= m of
-    the chunk of m + 1 cells are evaluated (static slices)."""
+    before the speed passes umax (..., M, T, Mj) (``_umax``). tri (static): only the
+    cells j <= m of the chunk of m + 1 cells are evaluated (static slices: less work on
+    large batches); else all Mj in one piece (fewer ops: the pass scans' steps; the
+    cells j > m have umax = BIG and pass either way, so both give the same result)."""
+    if not tri:
+        v0_, v1_, A_, J_ = (y[..., None] for y in (v0, v1, A, J))
+        pos = scurve_pos(v0_, v1_, A_, J_, jnp.minimum(umax, v1_))
+        return jnp.all((umax >= v1_) | (pos >= x[..., None, :] * (1 + 1e-12)), axis=-1)
     out = []
     for m in range(umax.shape[-1]):
         u = umax[..., m, :, :m + 1]  # (..., T, m + 1)
@@ -137,11 +171,11 @@ def _admits_u(umax: Array, x: Array, v0: Array, v1: Array, A: Array, J: Array) -
     return jnp.stack(out, axis=-2)
 
 
-def admits(ch: Chunks, grid: Array, v0: Array, v1: Array, A: Array, J: Array,
-            k: Array) -> Array:
+def admits(cells: tuple, x: Array, grid: Array, v0: Array, v1: Array, A: Array,
+           J: Array, k: Array) -> Array:
     """The S-curves v0 -> v1 (..., M, T) with trial limits A, J at levels k keep every
-    cell's own limits (``_umax``, ``_admits_u``)."""
-    return _admits_u(_umax(ch, grid, A, J, k), ch.x, v0, v1, A, J)
+    cell's own limits (``_umax`` of cells, ``_admits_u`` with x)."""
+    return _admits_u(_umax(cells, grid, A, J, k), x, v0, v1, A, J)
 
 
 def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
@@ -166,25 +200,37 @@ def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
     def passes(ch, cap, pcap, start, LA, LJ, reverse):
         # trials and admitted speeds depend on the caps only: computed for all cells
         # before the scan, which keeps only the speed-dependent part
-        bc = lambda a: jnp.broadcast_to(a[:, None], (a.shape[0], M) + a.shape[1:])  # noqa: E731
-        chb = ch._replace(cA=bc(ch.cA), cJ=bc(ch.cJ), cV=bc(ch.cV))
-        A, J, k = trials(chb, grid, jnp.minimum(cap[:, None], ch.Vm))  # (P, M, T)
-        um = _umax(chb, grid, A, J, k)  # (P, M, T, Mj)
+        A, J, k = trials(ch.A, ch.J, grid, jnp.minimum(cap[:, None], ch.Vm))  # (P, M, T)
+        um = _umax(chunk_cells(ch), grid, A, J, k)  # (P, M, T, Mj)
+
+        # one reach call per step for the chunks (M, T) and both pass steps (2, L), its
+        # speed-independent parts computed here (fewer ops per scan step: single-path
+        # latency is per-op overhead)
+        T_, L = A.shape[-1], LA.shape[-1]
+        n = M * T_
+        fl = lambda a, b: jnp.concatenate(  # noqa: E731
+            [a.reshape(a.shape[0], n), jnp.broadcast_to(b, (b.shape[0], 2, L)).reshape(
+                b.shape[0], 2 * L)], axis=1)
+        d_all = fl(jnp.broadcast_to(ch.H[..., None], A.shape), h[:, None, None])
+        A_all, J_all = fl(A, LA[:, None]), fl(J, LJ[:, None])
+        rc = reach_consts(d_all, A_all, J_all)
 
         def step(carry, xs):  # hist[m]: speed at the far node of the chunk of m+1 cells
             hist, wp = carry
-            H, Vm, ok, x, A, J, gk, um, ci, pc, hi, ai, ji, ui = xs
+            Vm, ok, x, A, J, gk, um, ci, pc, ui, da, Aa, Ja, rc = xs
             hs = jnp.broadcast_to(hist[:, None], A.shape)
-            v = jnp.minimum(reach(hs, H[:, None], A, J), Vm[:, None]) * (1 - 1e-9)
-            good = _admits_u(um, x, hs, v, A, J)
+            r = reach(jnp.concatenate([hs.reshape(-1), jnp.full((L,), hist[0]),
+                                       jnp.full((L,), wp)]), da, Aa, Ja, rc)
+            v = jnp.minimum(r[:n].reshape(A.shape), Vm[:, None]) * (1 - 1e-9)
+            good = _admits_u(um, x, hs, v, A, J, tri=False)
             v = jnp.where(good, v, jnp.minimum(v, gk))
-            bi = pass_step(hist[0], hi, ai, ji, ui, BIG)
+            bi = jnp.max(jnp.minimum(ui, r[n:n + L]))  # pass_step(hist[0], .., BIG)
             wn = jnp.minimum(ci, jnp.maximum(bi, jnp.max(jnp.where(ok[:, None], v, 0.0))))
-            wp = pass_step(wp, hi, ai, ji, ui, pc)  # the original passes
+            wp = jnp.minimum(pc, jnp.max(jnp.minimum(ui, r[n + L:])))  # the original passes
             return (jnp.concatenate([wn[None], hist[:-1]]), wp), (wn, wp)
 
         h0 = jnp.zeros((M,), h.dtype).at[0].set(start)
-        xs = (ch.H, ch.Vm, ch.ok, ch.x, A, J, grid[k], um, cap, pcap, h, LA, LJ, top)
+        xs = (ch.Vm, ch.ok, ch.x, A, J, grid[k], um, cap, pcap, top, d_all, A_all, J_all, rc)
         return jax.lax.scan(step, (h0, start), xs, reverse=reverse, unroll=UNROLL)[1]
 
     ws = jnp.minimum(w0, ncap[0])

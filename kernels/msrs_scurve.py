@@ -19,20 +19,28 @@ def scurve_dist(v1: Array, v2: Array, A: Array, J: Array) -> Array:
     return 0.5 * (v1 + v2) * scurve_time(jnp.abs(v2 - v1), A, J)
 
 
-def reach(w: Array, d: Array, A: Array, J: Array) -> Array:
-    """Highest speed reachable from w (zero acceleration) within distance d >= 0."""
-    dstar = (2.0 * w + A * A / J) * A / J
-    b = 2.0 * w * J + A * A
-    c = 2.0 * w * A * A - 2.0 * d * A * J
-    disc = (2.0 * w * J - A * A) ** 2 + 8.0 * d * A * J * J
+def reach_consts(d: Array, A: Array, J: Array) -> tuple[Array, ...]:
+    """The parts of ``reach`` that do not depend on the start speed w (a pass scan
+    computes them for all its steps before the scan)."""
+    q = d / J
+    return A * A / J, A * A, 2.0 * d * A * J, 8.0 * d * A * J * J, q, 0.25 * q * q, jnp.cbrt(q)
+
+
+def reach(w: Array, d: Array, A: Array, J: Array, consts: tuple | None = None) -> Array:
+    """Highest speed reachable from w (zero acceleration) within distance d >= 0;
+    consts: ``reach_consts(d, A, J)`` if computed beforehand."""
+    aaj, aa, daj2, daj8, q, qq, cq = reach_consts(d, A, J) if consts is None else consts
+    dstar = (2.0 * w + aaj) * A / J
+    b = 2.0 * w * J + aa
+    c = 2.0 * w * A * A - daj2
+    disc = (2.0 * w * J - aa) ** 2 + daj8
     dl = -2.0 * c / (b + jnp.sqrt(disc))
     # short case: J s^3 + 2 w s - d = 0, dv = J s^2
     p = 2.0 * w / J
-    q = d / J
-    r = jnp.sqrt(0.25 * q * q + (p / 3.0) ** 3)
+    r = jnp.sqrt(qq + (p / 3.0) ** 3)
     u = jnp.maximum(jnp.cbrt(0.5 * q + r), 1e-300)
     s = jnp.maximum(u - p / (3.0 * u), 0.0)
-    s = jnp.minimum(s, jnp.cbrt(q))
+    s = jnp.minimum(s, cq)
     for _ in range(3):
         f = J * s**3 + 2.0 * w * s - d
         s = jnp.maximum(s - f / jnp.maximum(3.0 * J * s * s + 2.0 * w, 1e-300), 0.0)
