@@ -1050,7 +1050,12 @@ def _ipm_solve(theta, init_f, bar0, bar_end, bar_warm, tol, eps, iters, planar, 
         bar_end = jnp.maximum(bar_end, eps)
     bars = start[None] * (bar_end / start)[None] ** frac[:, None]  # (T,B)
     cpl = (jnp.arange(iters) < n_s).astype(dt)
-    y = _ystar(cfg, theta, y0, bars, cpl)
+    # barrier: y materialised before the world-frame conversion. Without it, XLA CPU
+    # (jaxlib 0.10.2) fused the final projection into the conversion and, in the tiled
+    # layout with traced parameters, returned a tangential force off by the factor |t|
+    # (one problem of the 10,000-problem study with seeds 1000 + 10k + dim: outside the
+    # cone, residual 0.24; the materialised y was inside the cone).
+    y = lax.optimization_barrier(_ystar(cfg, theta, y0, bars, cpl))
     # local forces (3 components, newtons) -> world
     if cfg.planar:
         fl = [y[0], jnp.zeros_like(y[0]), y[1]]

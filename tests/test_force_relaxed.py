@@ -236,3 +236,27 @@ def test_smooth_gradients_match_finite_differences():
             fd = (fp - fm) / (2 * h)
             gj = float(np.asarray(g).ravel()[j])
             assert abs(gj - fd) <= 1e-3 * max(abs(fd), 1e-2 * G), (which, j, gj, fd)
+
+
+def test_tiled_float32_forces_stay_in_the_cones():
+    """Regression: in the tiled float32 layout with traced parameters, XLA CPU fused the
+    final projection into the world-frame conversion and returned one study problem
+    (seed 1033, index 67; k = 3 plus 3 released slots) with a tangential force off by the
+    factor |t|: outside its cone, residual 0.24. 1024 copies, tile 512, the fast setting
+    of benchmarks/force.py: inside the cones and feasible."""
+    pr = random_problems(1033, 1250, 3)
+    i, n = 67, 1024
+    pad = np.zeros((n, 3))
+    P = np.concatenate([np.repeat(pr["points"][i : i + 1], n, 0), np.zeros((n, 3, 3))], 1)
+    N = np.concatenate([np.repeat(pr["normals"][i : i + 1], n, 0),
+                        np.tile([0.0, 0.0, 1.0], (n, 3, 1))], 1)
+    MU = np.concatenate([np.repeat(pr["mu"][i : i + 1], n, 0), pad + 0.5], 1)
+    FM = np.concatenate([np.repeat(pr["f_min"][i : i + 1], n, 0), pad], 1)
+    ACT = np.concatenate([np.ones((n, 3), bool), np.zeros((n, 3), bool)], 1)
+    W = np.repeat(pr["wrench"][i : i + 1], n, 0)
+    C = np.repeat(pr["com"][i : i + 1], n, 0)
+    f32 = [jnp.asarray(a, jnp.float32) for a in (P, N, MU, W, C, FM)]
+    prm = default_params()._replace(tau=0.9, bar_end=1e-8, c0=5.0)
+    r = solve(*f32[:5], f32[5], None, ACT, prm, iters=12, tile=512)
+    assert np.all(np.asarray(r.feasible))
+    assert np.all(in_cones(r, N, MU, FM, ACT, 1e-5))
