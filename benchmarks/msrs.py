@@ -188,13 +188,16 @@ def main(argv=None) -> int:
     if args.ab:
         return ab(args.ab, Path(args.out))
 
-    import jax
+    from jaxdex.jaxsetup import enable_compilation_cache, use_host_devices
+
+    ndev = use_host_devices()  # one CPU device per core (before JAX starts): plan_batch
+    import jax  # splits its batch over them (as in the jaxdex command)
 
     from jaxdex import msrs
-    from jaxdex.jaxsetup import enable_compilation_cache
     from jaxdex.paths import cubic_spline
 
     enable_compilation_cache()
+    ndev = jax.local_device_count()
     n_paths = 10 if args.quick else 50
     n_batch = 100 if args.quick else 1000
     reps = 5 if args.quick else 30
@@ -293,25 +296,33 @@ def main(argv=None) -> int:
     padded = [msrs.pad_path(p, cells, db) for p in bpaths]
     stack = [np.stack([x[k] for x in padded]) for k in range(3)]
     blims = [msrs.pad_limits(np.broadcast_to(x, (n_batch, 6)), db) for x in (V6, A6, J6)]
+    nb_reps = max(3, reps // 5)
     for m in msrs.MODES:
-        with jax.enable_x64(True):
-            bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 0)
-            t0 = time.perf_counter()
-            jax.block_until_ready(msrs._plan_batch_jit(*bargs))
-            row("compile_s", f"batch{n_batch}_{m}", time.perf_counter() - t0, "s")
-            med, mn = timeit(lambda a=bargs: jax.block_until_ready(msrs._plan_batch_jit(*a)),
-                             max(3, reps // 5), "b")
-        row(f"batch{n_batch}_median", m, 1e3 * med, "ms", max(3, reps // 5), "goal <= 100")
-        row(f"batch{n_batch}_min", m, 1e3 * mn, "ms", max(3, reps // 5))
-        row(f"batch{n_batch}_cpu_median", m, 1e3 * CPU["b"], "ms", max(3, reps // 5),
-            "process_time (both cores)")
+        # plan_batch's kernel call: the batch split over all ndev local devices; and on
+        # one device for comparison
+        for dv, tag in ((ndev, ""), (1, "_1dev")) if ndev > 1 else ((1, ""),):
+            with jax.enable_x64(True):
+                bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 0, False,
+                         dv)
+                t0 = time.perf_counter()
+                jax.block_until_ready(msrs.plan_batch_kernel(*bargs))
+                row("compile_s", f"batch{n_batch}{tag}_{m}", time.perf_counter() - t0, "s")
+                med, mn = timeit(
+                    lambda a=bargs: jax.block_until_ready(msrs.plan_batch_kernel(*a)), nb_reps,
+                    "b")
+            note = f"{dv} device(s)"
+            row(f"batch{n_batch}{tag}_median", m, 1e3 * med, "ms", nb_reps,
+                f"goal <= 100; {note}")
+            row(f"batch{n_batch}{tag}_min", m, 1e3 * mn, "ms", nb_reps, note)
+            row(f"batch{n_batch}{tag}_cpu_median", m, 1e3 * CPU["b"], "ms", nb_reps,
+                f"process_time (both cores); {note}")
         with jax.enable_x64(True):
             bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 0, True)
-            jax.block_until_ready(msrs._plan_batch_jit(*bargs))
-            med, mn = timeit(lambda a=bargs: jax.block_until_ready(msrs._plan_batch_jit(*a)),
-                             max(3, reps // 5))
-            vr = float(np.max(msrs._plan_batch_jit(*bargs)[1].max_ratio))
-        row(f"batch{n_batch}_with_check_median", m, 1e3 * med, "ms", max(3, reps // 5),
+            jax.block_until_ready(msrs.plan_batch_kernel(*bargs))
+            med, mn = timeit(lambda a=bargs: jax.block_until_ready(msrs.plan_batch_kernel(*a)),
+                             nb_reps)
+            vr = float(np.max(msrs.plan_batch_kernel(*bargs)[1].max_ratio))
+        row(f"batch{n_batch}_with_check_median", m, 1e3 * med, "ms", nb_reps,
             "plus the optional sampled limit check (not needed: bounds are rigorous)")
         row("batch_sampled_limit_ratio_max", m, vr, "1", n_batch, "must be <= 1.001")
     sub = bpaths[: 20 if args.quick else 100]
@@ -351,6 +362,9 @@ def main(argv=None) -> int:
         f"- load average (1, 5, 15 min) at the start: {load0[0]:.1f}, {load0[1]:.1f}, "
         f"{load0[2]:.1f}; at the end: {__import__('os').getloadavg()[0]:.1f} "
         "(2 cores: timings above load ~1 are inflated; CPU-time rows are less affected)",
+        f"- devices: {ndev} CPU device(s) (jaxdex.jaxsetup.use_host_devices); the batch rows "
+        "split the batch over them as plan_batch does (the _1dev rows: one device); the "
+        "single-path rows run on one",
         "- improved = jaxdex.msrs.plan defaults (rounds=0): cells split in two, chunk passes"
         " and chunk merge (kernels/msrs.py docstring); all kernel and batch timings use the"
         " plan() defaults (before 2026-12-20 they used rounds=1)", "",

@@ -16,7 +16,9 @@ padded with zero-length cells at the end to a multiple of 16 cells (at least 32;
 16 for the tail that a re-plan plans), and with zero joints (unit limits, no constraint)
 to the next power of two >= 8 joints;
 ``plan_batch`` pads a list of paths (same number of joints) to one size and vmaps the
-kernel over them.
+kernel over them, split over the local devices (``plan_batch_kernel``; on CPU one per
+core with ``jaxdex.jaxsetup.use_host_devices``, as the jaxdex command does). Cubic paths
+go to the kernel with 4 polynomial coefficients (``coef_count``).
 
 Real-time modification (``Trajectory.replan``, ``append``, ``modify``) for polylines:
 the running trajectory is kept up to the first spline boundary at or after the switch
@@ -38,9 +40,11 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import PartitionSpec
 
 from jaxdex.errors import UserError, user_error
 from jaxdex.kernels import msrs as K
+from jaxdex.kernels.devices import local_mesh
 from jaxdex.paths import (
     PathSpec,
     PPath,
@@ -245,12 +249,40 @@ def _unpack(flat: np.ndarray, G: int) -> tuple[K.TimeLaw, K.PlanInfo]:
     return K.TimeLaw(*law), K.PlanInfo(*info)
 
 
-@partial(jax.jit, static_argnames=("mode", "rounds", "verify"))
+@partial(jax.jit, static_argnames=("mode", "rounds", "verify", "devices"))
 def _plan_batch_jit(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode, rounds,
-                    verify=False):
+                    verify=False, devices=1):
+    """plan_law vmapped over the batch axis; devices > 1 (static): the batch (a multiple
+    of devices) split over the first ``devices`` local devices (``shard_map``; on CPU
+    one device per core, ``jaxdex.jaxsetup.use_host_devices``)."""
     f = partial(K.plan_law, mode=mode, rounds=rounds, verify=verify)
-    return jax.vmap(f, in_axes=(0, 0, 0, 0, 0, 0, None, 0))(breaks, coefs, stops, vmax, amax,
-                                                            jmax, params, w0)
+
+    def run(b, c, s, v, a, j, prm, w):
+        return jax.vmap(f, in_axes=(0, 0, 0, 0, 0, 0, None, 0))(b, c, s, v, a, j, prm, w)
+
+    if devices > 1:
+        bt = PartitionSpec("batch")
+        run = jax.shard_map(run, mesh=local_mesh(devices, "batch"),
+                            in_specs=(bt,) * 6 + (PartitionSpec(), bt), out_specs=bt,
+                            check_vma=False)
+    return run(breaks, coefs, stops, vmax, amax, jmax, params, w0)
+
+
+def plan_batch_kernel(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode: str,
+                      rounds: int = 0, verify: bool = False, devices: int | None = None):
+    """``_plan_batch_jit`` on padded arrays (B, ...) (call inside ``jax.enable_x64``),
+    split over ``devices`` (default: every local device, at most B); the batch is padded
+    to a multiple of them by repeating its last path. Returns (TimeLaw, PlanInfo) (B,)."""
+    B = breaks.shape[0]
+    n = max(1, min(jax.local_device_count() if devices is None else devices, B))
+    if n > 1 and B % n:
+        fill = n - B % n
+        arrs = [np.concatenate([x, np.repeat(np.asarray(x)[-1:], fill, axis=0)])
+                for x in (breaks, coefs, stops, vmax, amax, jmax, w0)]
+    else:
+        arrs = [breaks, coefs, stops, vmax, amax, jmax, w0]
+    out = _plan_batch_jit(*arrs[:6], params, arrs[6], mode, rounds, verify, n)
+    return jax.tree.map(lambda x: x[:B], out) if B % n else out
 
 
 @cache
@@ -345,8 +377,8 @@ def plan_batch(paths: Sequence[PPath], vmax: Any, amax: Any, jmax: Any, *,
     lims = [pad_limits(np.broadcast_to(np.asarray(x, np.float64), (B, d)), dj)
             for x in (vmax, amax, jmax)]
     with jax.enable_x64(True):
-        law, info = _plan_batch_jit(*stack, *lims, _params(params), np.zeros(B), mode, rounds,
-                                    verify)
+        law, info = plan_batch_kernel(*stack, *lims, _params(params), np.zeros(B), mode,
+                                      rounds, verify)
         law, info = jax.tree.map(np.asarray, (law, info))
     return info.time, law, info
 

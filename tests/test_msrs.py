@@ -400,3 +400,46 @@ def test_max_ratio_property_matches_1khz_sampling():
     *_, rv, ra, rj = limit_ratios(traj)
     assert traj.max_ratio <= 1.001
     assert traj.max_ratio == pytest.approx(max(rv, ra, rj), abs=0.01)
+
+
+SHARDED = """
+import json, sys
+import numpy as np
+import jax
+from jaxdex import msrs
+from jaxdex.paths import cubic_spline
+rng = np.random.default_rng(4)
+paths = [cubic_spline(np.cumsum(rng.normal(scale=0.5, size=(4, 2)), axis=0)) for _ in range(3)]
+lim = (np.ones(2), 2 * np.ones(2), 10 * np.ones(2))
+t2, law2, info2 = msrs.plan_batch(paths, *lim)  # 3 paths over 2 devices: padded to 4
+d = msrs.joint_bucket(2)
+pads = [msrs.pad_path(p, 32, d) for p in paths]
+st = [np.stack([x[k] for x in pads]) for k in range(3)]
+lims = [msrs.pad_limits(np.broadcast_to(x, (3, 2)), d) for x in lim]
+with jax.enable_x64(True):
+    law1, info1 = msrs.plan_batch_kernel(*st, *lims, msrs._params(None), np.zeros(3),
+                                         "improved", devices=1)
+json.dump({"devices": jax.local_device_count(), "t2": t2.tolist(),
+           "t1": np.asarray(info1.time).tolist(), "shape": list(law2.t0.shape)}, sys.stdout)
+"""
+
+
+@pytest.mark.slow
+def test_plan_batch_split_over_two_devices_matches_one():
+    """plan_batch splits its batch over the local devices (2 fake CPU devices here; 3
+    paths padded to 4): the same durations as one device, results of the 3 paths only."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2")
+    env["JAX_PLATFORMS"] = "cpu"
+    proc = subprocess.run([sys.executable, "-c", SHARDED], env=env, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["devices"] == 2
+    assert out["shape"][0] == 3
+    np.testing.assert_allclose(out["t2"], out["t1"], rtol=1e-12)
