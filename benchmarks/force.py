@@ -29,12 +29,12 @@ import numpy as np
 KS = (2, 3, 4, 6)
 SHAPES = {3: ("sphere", "box", "cylinder", "ellipsoid"), 2: ("disk", "rectangle")}
 COLD, WARM = 20, 8  # the planner's cold / warm iterations (jaxdex.problem)
-FAST = dict(iters=12, tau=0.9, bar_end=1e-8, c0=5.0)  # "fast" cold setting (own rows)
+FAST = dict(iters=11, tau=0.9, bar_end=1e-8, c0=3.0)  # "fast" cold setting (own rows)
 FIELDS = ["solver", "dtype", "dim", "k", "metric", "value", "batch", "iters", "tile", "devices",
           "layout"]
 TILES = (256, 512, 1024)  # chunk sizes compared with the wide layout (solve_relaxed(tile=...))
 STUDY_TILE = 512  # the accuracy study is also run in this tiled layout
-CLAR_N = 200  # Clarabel problems re-timed next to every throughput measurement
+CLAR_N = 1250  # Clarabel problems re-timed next to every throughput measurement (all of them)
 
 
 def clarabel(pr: dict, limit: int | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -304,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         jax.block_until_ready(call(data, dt, its, False, init, tile, devices, prm))
         compile_s = time.perf_counter() - t0
-        reps = max(3, min(30, int(1e5 // (B * its))))
+        reps = max(5, min(30, int(4e5 // (B * its))))
         cs = clar_now()
         wall, cpu = [], []
         for _ in range(reps):
@@ -450,7 +450,10 @@ def write_md(path, rows, host, stamp, args, n_study) -> None:
         "jaxdex.force.solve_exact end to end (Python set-up + Clarabel + unpacking); `Clarabel "
         "call` = DefaultSolver(P, q, A, b, cones) construction + solve() on matrices prepared "
         "beforehand. Warm rows start from the cold solution of the same problems. Compile time "
-        "is apart (first call).",
+        "is apart (first call). Issue 3's target (>= 200x Clarabel's per-problem throughput at "
+        "batch >= 4096) is read on `x solve_exact wall` of the relaxed_fast rows (the setting "
+        "whose accuracy is the relaxed_fast_tiled study above); `x Clarabel call` (the bare "
+        "solver call) is reported alongside.",
         "",
     ]
     sections = [
