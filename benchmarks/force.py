@@ -359,11 +359,15 @@ def main(argv: list[str] | None = None) -> int:
                 measure("float64", warm, B, t, "tiled" if t else "wide", d)
     # 3c. the fast cold setting (FAST: fewer iterations, longer steps; its accuracy is in
     #     the study table as relaxed_fast_tiled), on the tiled layouts and the batch sweep
+    #     in its own best layout (by wall time at the first batch)
+    wall = {}
     for t in tile_sweep[:2]:
         for d in sorted({1, n_dev}):
-            measure("float32", False, 1024 if args.quick else 4096, t, "tiled", d, fast=True)
+            wall[t, d] = measure("float32", False, 1024 if args.quick else 4096, t, "tiled", d,
+                                 fast=True)
+    tile_f, dev_f = min(wall, key=wall.get)
     for B in () if args.quick else (16384, 65536):
-        measure("float32", False, B, tile_c or TILES[0], "tiled", dev_c, fast=True)
+        measure("float32", False, B, tile_f, "tiled", dev_f, fast=True)
     add("benchmark", "wall_s", time.perf_counter() - t_start)
     load1 = os.getloadavg()
     add("benchmark", "loadavg1_start", load0[0])
