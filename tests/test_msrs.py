@@ -428,18 +428,9 @@ json.dump({"devices": jax.local_device_count(), "t2": t2.tolist(),
 def test_plan_batch_split_over_two_devices_matches_one():
     """plan_batch splits its batch over the local devices (2 fake CPU devices here; 3
     paths padded to 4): the same durations as one device, results of the 3 paths only."""
-    import json
-    import os
-    import subprocess
-    import sys
+    from fake_devices import run_with_devices
 
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2")
-    env["JAX_PLATFORMS"] = "cpu"
-    proc = subprocess.run([sys.executable, "-c", SHARDED], env=env, capture_output=True,
-                          text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out = run_with_devices(SHARDED, 2)
     assert out["devices"] == 2
     assert out["shape"][0] == 3
     np.testing.assert_allclose(out["t2"], out["t1"], rtol=1e-12)

@@ -1,12 +1,9 @@
 """Chains sharded over 4 fake CPU devices give the same plans as on one device."""
 
-import json
-import os
-import subprocess
-import sys
 import textwrap
 
 import pytest
+from fake_devices import run_with_devices
 
 SCRIPT = textwrap.dedent(
     """
@@ -68,13 +65,7 @@ SCRIPT = textwrap.dedent(
 
 @pytest.mark.slow
 def test_four_fake_devices_match_one_device():
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4")
-    env["JAX_PLATFORMS"] = "cpu"
-    proc = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True,
-                          text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out = run_with_devices(SCRIPT, 4)
     assert out["devices"] == 4
     assert out["mesh_for_6"] == 3  # largest device count dividing 6 chains
     for mode in ("chains", "tempering"):
