@@ -112,7 +112,14 @@ class Trajectory:
         xm = dur / 2
         mid = self.lam0 + self.v0 * xm + self.a0 * xm**2 / 2 + self.jerk * xm**3 / 6
         cm = np.clip(np.searchsorted(br, mid, side="right") - 1, 0, last)[i]
-        cell = np.clip(np.searchsorted(br, lam, side="right") - 1, 0, last)
+        # the end samples are limits from inside the piece: a piece that ends on a node
+        # (to rounding) is evaluated on the cell before it, one that starts there on the
+        # cell after it (the next cell's q''' with this piece's jerk read 1.98 on a
+        # blended polyline whose 1 kHz samples stay at 1.00)
+        tol = 1e-12 * max(1.0, float(br[-1]))
+        side = np.tile(np.where(frac == 1.0, -tol, np.where(frac == 0.0, tol, 0.0)),
+                       len(self.t0))
+        cell = np.clip(np.searchsorted(br, lam + side, side="right") - 1, 0, last)
         nstop = np.cumsum(self.path.stops)  # stops among breaks 0..k
         cross = nstop[np.maximum(cell, cm)] - nstop[np.minimum(cell, cm)] > 0
         cell = np.where(cross, cm, cell)

@@ -173,6 +173,10 @@ def test_blended_polyline_limits_and_geometry():
     traj = msrs.plan({"kind": "polyline", "points": p, "blend": 0.15}, V3, A3, J3)
     *_, rv, ra, rj = limit_ratios(traj)
     assert max(rv, ra, rj) <= 1.001
+    # the reported ratio (CLI max_limit_ratio) agrees: pieces end on the nodes between
+    # lines and blends, where q''' jumps (1.06 before the end samples were taken from
+    # inside their piece)
+    assert traj.max_ratio <= 1.001
     # samples on straight parts lie on the segments of the polyline
     q = traj.sample(np.linspace(0, traj.duration, 400))[0]
     seg_d = []
