@@ -371,10 +371,11 @@ def test_object_side_rollout_matches_full_rollout(name):
     tw = Mt.symbol_twists(obj.dim, 0.05, 0.3)
     V = rng.integers(0, tw.shape[0], size=(6, 1))
     etas, valid = Mt.rollout(obj, tip, jnp.array([face]), eta0[None], jnp.array(V), tw, 0.5, 16)
-    R0, _ = Mt.relative_pose(obj, tip, face, eta0)
+    pose_R = jax.jit(jax.vmap(lambda e: Mt.relative_pose(obj, tip, face, e)[0]))  # eager: 8 s
+    Rfull = pose_R(jnp.concatenate([eta0[None], etas[:, 0]]))
+    R0, Rfull = Rfull[0], Rfull[1:]
     sl = slice(2, 4) if obj.dim == 3 else slice(1, 2)
     uvs, v2, Rs = Mt.rollout_object(obj, face, eta0[sl], tw[V[:, 0]], 1 / 0.15, 0.5, 16, R0=R0)
-    Rfull = jax.vmap(lambda e: Mt.relative_pose(obj, tip, face, e)[0])(etas[:, 0])
     ok = np.asarray(valid[:, 0])
     assert ok.sum() >= 3
     np.testing.assert_array_equal(np.asarray(v2)[ok], True)
