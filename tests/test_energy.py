@@ -212,7 +212,7 @@ def test_smooth_energy_gradient_is_finite(dtype):
     def f(mass):
         return ken.energy_smooth(st, pr.arrays._replace(mass=mass), V)
 
-    g = jax.grad(f)(jnp.asarray(MASS, dtype))
+    g = jax.jit(jax.grad(f))(jnp.asarray(MASS, dtype))  # eager: 31 s
     assert g.dtype == dtype and np.isfinite(float(g)) and float(g) > 0.0
 
 
