@@ -399,15 +399,21 @@ def solve_relaxed(
         extra.append(jnp.asarray(init_f, dt))
     if init_u is not None:
         extra.append(jnp.asarray(init_u, dt))
-    ptail = [jnp.asarray(x, dt) for x in p]
-    lead, flat = _batch(arrays + extra + ptail, tails + [2] * len(extra) + [0] * len(p))
     if method not in ("ipm", "admm"):
         raise ValueError(f"solve_relaxed: method = {method!r}: expected 'ipm' or 'admm'")
+    ptail = [jnp.asarray(x, dt) for x in p]
+    # scalar parameters of the IPM stay scalars (shared by the whole batch: no (B,) copies
+    # for every elementwise use); per-problem ones are broadcast to the batch with the data
+    shared = method == "ipm" and all(x.ndim == 0 for x in ptail)
+    per_row = [] if shared else ptail
+    lead, flat = _batch(arrays + extra + per_row, tails + [2] * len(extra) + [0] * len(per_row))
     rest = flat[8:]
     if init_f is not None:
         init_f, rest = rest[0], rest[1:]
     if init_u is not None:
         init_u, rest = rest[0], rest[1:]
+    if shared:
+        rest = ptail
 
     def run(problem, init_f, init_u, rest):
         """Solve flattened problems (n, ...) -> RelaxedResult with leading axis n."""
@@ -425,20 +431,21 @@ def solve_relaxed(
         z, u = _admm_run(pre, init_f, init_u, rho, alpha, eps2, planar, iters, adapt_every, dt)
         return _finish(pre, z, u, tol, eps, smooth, n)
 
-    args = (tuple(flat[:8]), init_f, init_u, tuple(rest))
+    args = (tuple(flat[:8]), init_f, init_u) + (() if shared else (tuple(rest),))
+    common = tuple(rest) if shared else ()  # scalars, not split into chunks or devices
     B = flat[0].shape[0]
 
-    def solve(args):
-        return _in_chunks(lambda xs: run(*xs), args, tile)
+    def solve(args, common):
+        return _in_chunks(lambda xs: run(*xs, *((common,) if shared else ())), args, tile)
 
     if devices > 1:
         per = max(tile, 1)
         n = -(-B // (devices * per)) * devices * per
         args = jax.tree.map(lambda a: _pad_rows(a, n), args)
         mesh = local_mesh(devices, "batch")
-        solve = jax.shard_map(solve, mesh=mesh, in_specs=P("batch"), out_specs=P("batch"),
-                              check_vma=False)
-    out = jax.tree.map(lambda a: a[:B], solve(args))
+        solve = jax.shard_map(solve, mesh=mesh, in_specs=(P("batch"), P()),
+                              out_specs=P("batch"), check_vma=False)
+    out = jax.tree.map(lambda a: a[:B], solve(args, common))
     return jax.tree.map(lambda a: a.reshape(lead + a.shape[1:]), out)
 
 
@@ -808,7 +815,7 @@ def _max_step(pre, T, c, dy, q, s):
 
 
 def _newton(pre, y0, bars, cpl, rho, eps2, reg, tau, correct=True, adapt=False, tol=None):
-    """Penalty-barrier Newton iterations from y0 (nv,k,B); bars (T,B), cpl (T,) 0/1;
+    """Penalty-barrier Newton iterations from y0 (nv,k,B); bars (T,B) or (T,), cpl (T,) 0/1;
     tau: fraction of the way to the cone boundary a step may go (RelaxedParams.tau).
 
     Minimises, per problem, sum_i [||y_i|| - bar log(mu^2 c^2 - |t|^2) - bar log(c - f_min)]
@@ -933,8 +940,9 @@ def _newton(pre, y0, bars, cpl, rho, eps2, reg, tau, correct=True, adapt=False, 
         barc = jnp.maximum(bar * (ratio + (1.0 - ratio) * slow), floor)
         return (y_new, barc, yb, sb), None
 
-    s0 = jnp.full_like(bars[0], jnp.inf)
-    (y, _, yb, sb), _ = lax.scan(body, (y0, bars[0], y0, s0), (bars, ratios, cpl))
+    b0 = jnp.broadcast_to(bars[0], mu.shape[-1:])  # (B,) carry also for scalar bars (T,)
+    s0 = jnp.full_like(b0, jnp.inf)
+    (y, _, yb, sb), _ = lax.scan(body, (y0, b0, y0, s0), (bars, ratios, cpl))
     Y = _pull(pre, [y[v] for v in range(nv)], margin)
     if keep_best:
         r = _resid(G, w, Y)
@@ -1048,7 +1056,8 @@ def _ipm_solve(theta, init_f, bar0, bar_end, bar_warm, tol, eps, iters, planar, 
     frac = jnp.concatenate([frac, jnp.ones((hold,), dt)])
     if smooth:  # the smooth variant stops at a barrier weight >= eps (well-conditioned)
         bar_end = jnp.maximum(bar_end, eps)
-    bars = start[None] * (bar_end / start)[None] ** frac[:, None]  # (T,B)
+    # (T,B); (T,) when the parameters are scalars (shared by the batch)
+    bars = start * (bar_end / start) ** frac.reshape((-1,) + (1,) * jnp.ndim(start))
     cpl = (jnp.arange(iters) < n_s).astype(dt)
     # barrier: y materialised before the world-frame conversion. Without it, XLA CPU
     # (jaxlib 0.10.2) fused the final projection into the conversion and, in the tiled
