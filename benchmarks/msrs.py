@@ -90,6 +90,33 @@ def timeit(f, reps, key=None):
     return statistics.median(ts), min(ts)
 
 
+def thread_cpu() -> dict:
+    """CPU seconds (user + system) of each thread of this process, by thread id (Linux
+    /proc; empty elsewhere): which threads did the work of a timed call."""
+    import os
+
+    out, tick = {}, os.sysconf("SC_CLK_TCK")
+    try:
+        tids = os.listdir("/proc/self/task")
+    except OSError:
+        return out
+    for t in tids:
+        try:
+            st = open(f"/proc/self/task/{t}/stat").read()
+        except OSError:
+            continue
+        f = st[st.rindex(")") + 2:].split()
+        out[t] = (int(f[11]) + int(f[12])) / tick
+    return out
+
+
+def thread_split(before: dict, after: dict, calls: int) -> list[float]:
+    """CPU ms per call of the threads that ran between two ``thread_cpu`` snapshots,
+    busiest first."""
+    d = [after[t] - before.get(t, 0.0) for t in after]
+    return sorted((1e3 * x / calls for x in d if x > 0), reverse=True)
+
+
 def max_ratio(traj, dt=1e-3):
     t = np.arange(0.0, traj.duration, dt)
     _, qd, qdd, qddd = traj.sample(t)
@@ -307,15 +334,20 @@ def main(argv=None) -> int:
                 t0 = time.perf_counter()
                 jax.block_until_ready(msrs.plan_batch_kernel(*bargs))
                 row("compile_s", f"batch{n_batch}{tag}_{m}", time.perf_counter() - t0, "s")
+                th0 = thread_cpu()
                 med, mn = timeit(
                     lambda a=bargs: jax.block_until_ready(msrs.plan_batch_kernel(*a)), nb_reps,
                     "b")
+                split = thread_split(th0, thread_cpu(), nb_reps)
             note = f"{dv} device(s)"
             row(f"batch{n_batch}{tag}_median", m, 1e3 * med, "ms", nb_reps,
                 f"goal <= 100; {note}")
             row(f"batch{n_batch}{tag}_min", m, 1e3 * mn, "ms", nb_reps, note)
             row(f"batch{n_batch}{tag}_cpu_median", m, 1e3 * CPU["b"], "ms", nb_reps,
                 f"process_time (both cores); {note}")
+            row(f"batch{n_batch}{tag}_thread2_cpu", m, split[1] if len(split) > 1 else 0.0,
+                "ms", nb_reps, "CPU per call of the 2nd busiest thread (busiest first: "
+                + " / ".join(f"{x:.0f}" for x in split[:4]) + f" ms); {note}")
         with jax.enable_x64(True):
             bargs = (*stack, *blims, msrs._params(None), np.zeros(n_batch), m, 0, True)
             jax.block_until_ready(msrs.plan_batch_kernel(*bargs))
