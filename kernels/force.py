@@ -463,10 +463,12 @@ def _in_chunks(fn, args, tile: int):
     """fn over batch-first pytree ``args`` (B, ...): chunks of ``tile`` rows one after
     another (``lax.map``), each a vmap over sub-tiles of SUB_TILE rows; tile 0: fn(args)."""
     B = jax.tree.leaves(args)[0].shape[0]
-    if not tile or B <= tile:
+    sub = SUB_TILE if tile % SUB_TILE == 0 else tile
+    if B <= tile:  # one chunk: still sub-tiled (B padded to a multiple of the sub-tile)
+        tile = -(-B // sub) * sub if sub < tile else tile
+    if not tile or B <= sub:
         return fn(args)
     nt = -(-B // tile)
-    sub = SUB_TILE if tile % SUB_TILE == 0 else tile
 
     def chunk(xs):
         xs = jax.tree.map(lambda a: a.reshape((tile // sub, sub) + a.shape[1:]), xs)
