@@ -157,6 +157,9 @@ def main(argv: list[str] | None = None) -> int:
 
     jax.config.update("jax_enable_x64", True)  # float32 runs keep float32 arrays
     import jax.numpy as jnp
+    from jax.sharding import NamedSharding
+    from jax.sharding import PartitionSpec as P
+    from jaxdex.kernels.devices import local_mesh
     from jaxdex.kernels.force import default_params, solve_relaxed
 
     from jaxdex.force import random_problems
@@ -202,20 +205,23 @@ def main(argv: list[str] | None = None) -> int:
                   f"solver {sec['solver_cpu'] * 1e6:.0f} us CPU, feasible {feas.mean():.2f}",
                   file=sys.stderr)
     padded = {dim: cat([pad(sets[dim, k][0], max(KS)) for k in KS]) for dim in (3, 2)}
-    study = [(d, t, False) for d in ("float64", "float32") for t in (0, STUDY_TILE)]
-    study.append(("float32", STUDY_TILE, True))  # the fast setting
+    study = [(d, t, False, 1) for d in ("float64", "float32") for t in (0, STUDY_TILE)]
+    study.append(("float32", STUDY_TILE, True, 1))  # the fast setting
+    if n_dev > 1:  # and in the layout of its throughput rows (XLA rounds each program apart)
+        study.append(("float32", STUDY_TILE, True, n_dev))
     if args.throughput_only:
         study = []
-    for dtn, tile, fast in study:  # the wide layout and the tiled one (the planner's)
+    for dtn, tile, fast, devs in study:  # the wide layout and the tiled one (the planner's)
         dt = jnp.dtype(dtn)
         agg = []
         solver = "relaxed_cold_tiled" if tile else "relaxed_cold"
         solver = "relaxed_fast_tiled" if fast else solver
+        solver += f"_{devs}dev" if devs > 1 else ""
         its = FAST["iters"] if fast else COLD
         prm = fast_params if fast else None
         for dim in (3, 2):
             res_all = jax.block_until_ready(call(padded[dim], dt, its, dim == 2, tile=tile,
-                                                 params=prm))
+                                                 devices=devs, params=prm))
             for i, k in enumerate(KS):
                 pr, feas, tot = sets[dim, k]
                 sl = slice(i * per, (i + 1) * per)
@@ -291,10 +297,18 @@ def main(argv: list[str] | None = None) -> int:
     def clar_now():
         return clarabel(pr3, limit=CLAR_N)[2]
 
+    def on_devices(x, dt, devices):
+        """x as a JAX array of dtype dt, split over the first ``devices`` devices along
+        its batch axis when they divide it (where a caller of a sharded solve holds it)."""
+        a = jnp.asarray(x, dt)
+        if devices > 1 and a.shape[0] % devices == 0:
+            a = jax.device_put(a, NamedSharding(local_mesh(devices, "batch"), P("batch")))
+        return a
+
     def measure(dtn, warm, B, tile, label, devices=1, fast=False):
         dt = jnp.dtype(dtn)
         rep = np.resize(np.arange(len(pr3["mu"])), B)
-        data = {key: v[rep] for key, v in pr3.items() if key != "shape"}
+        data = {key: on_devices(v[rep], dt, devices) for key, v in pr3.items() if key != "shape"}
         its = WARM if warm else FAST["iters"] if fast else COLD
         prm = fast_params if fast else None
         init = None
@@ -304,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         jax.block_until_ready(call(data, dt, its, False, init, tile, devices, prm))
         compile_s = time.perf_counter() - t0
-        reps = max(5, min(30, int(4e5 // (B * its))))
+        reps = max(15, min(40, int(1.6e6 // (B * its))))
         cs = clar_now()
         wall, cpu = [], []
         for _ in range(reps):
@@ -313,12 +327,14 @@ def main(argv: list[str] | None = None) -> int:
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
         w, c = float(np.median(wall)) / B, float(np.median(cpu)) / B
+        w_min = float(np.min(wall)) / B
         name = "relaxed_warm" if warm else "relaxed_fast" if fast else "relaxed_cold"
         kw = dict(dtype=dtn, dim=3, k=3, batch=B, iters=its, tile=tile, devices=devices,
                   layout=label)
         add(name, "compile_s", compile_s, **kw)
         add(name, "us_per_problem_wall", w * 1e6, **kw)
         add(name, "us_per_problem_cpu", c * 1e6, **kw)
+        add(name, "us_per_problem_wall_min", w_min * 1e6, **kw)
         add(name, "problems_per_s_wall", 1.0 / w, **kw)
         for part in ("e2e", "solver"):
             for clock, mine in (("wall", w), ("cpu", c)):
@@ -404,13 +420,14 @@ def _throughput_table(rows) -> list[str]:
     for r in rows:
         if r["metric"] == "us_per_problem_cpu":
             keys.append(tuple(r.get(x) for x in KEY))
-    cols = ["us_per_problem_cpu", "us_per_problem_wall", "speedup_vs_clarabel_e2e_cpu",
+    cols = ["us_per_problem_cpu", "us_per_problem_wall", "us_per_problem_wall_min",
+            "speedup_vs_clarabel_e2e_cpu",
             "speedup_vs_clarabel_e2e_wall", "speedup_vs_clarabel_solver_cpu",
             "speedup_vs_clarabel_solver_wall", "compile_s", "loadavg1"]
     out = ["| solver | dtype | batch | iters | tile | devices | us/problem CPU | "
-           "us/problem wall | x solve_exact CPU | x solve_exact wall | x Clarabel call CPU | "
-           "x Clarabel call wall | compile s | load |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "us/problem wall | wall min | x solve_exact CPU | x solve_exact wall | "
+           "x Clarabel call CPU | x Clarabel call wall | compile s | load |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for key in keys:
         val = {r["metric"]: r["value"] for r in rows if r["metric"] in cols and tuple(
             r.get(x) for x in KEY) == key}
@@ -454,9 +471,14 @@ def write_md(path, rows, host, stamp, args, n_study) -> None:
         "jaxdex.force.solve_exact end to end (Python set-up + Clarabel + unpacking); `Clarabel "
         "call` = DefaultSolver(P, q, A, b, cones) construction + solve() on matrices prepared "
         "beforehand. Warm rows start from the cold solution of the same problems. Compile time "
-        "is apart (first call). Issue 3's target (>= 200x Clarabel's per-problem throughput at "
+        "is apart (first call). The relaxed inputs are float32 JAX arrays made once per row "
+        "(split over the devices for D > 1), as a caller holds them; each timed call is one "
+        "jitted solve_relaxed. us/problem columns are medians of at least 15 calls; `wall "
+        "min` is the fastest call (the kernel's cost when the cores are free; not used for "
+        "the ratios). Issue 3's target (>= 200x Clarabel's per-problem throughput at "
         "batch >= 4096) is read on `x solve_exact wall` of the relaxed_fast rows (the setting "
-        "whose accuracy is the relaxed_fast_tiled study above); `x Clarabel call` (the bare "
+        "whose accuracy is the relaxed_fast_tiled study above; relaxed_fast_tiled_Ddev: the "
+        "same in the rows' D-device layout); `x Clarabel call` (the bare "
         "solver call) is reported alongside.",
         "",
     ]
