@@ -356,6 +356,11 @@ def main(argv=None) -> int:
             vr = float(np.max(msrs.plan_batch_kernel(*bargs)[1].max_ratio))
         row(f"batch{n_batch}_with_check_median", m, 1e3 * med, "ms", nb_reps,
             "plus the optional sampled limit check (not needed: bounds are rigorous)")
+        med, mn = timeit(lambda m=m: msrs.plan_batch(bpaths, V6, A6, J6, mode=m), nb_reps,
+                         "pb")
+        row(f"batch{n_batch}_plan_batch_median", m, 1e3 * med, "ms", nb_reps,
+            f"plan_batch end to end (padding, kernel, copies); CPU {1e3 * CPU['pb']:.0f} ms; "
+            f"{ndev} device(s)")
         row("batch_sampled_limit_ratio_max", m, vr, "1", n_batch, "must be <= 1.001")
     sub = bpaths[: 20 if args.quick else 100]
     t_topp = sum(toppra_time(p.points, p.point_lambda, V6, A6)[1] for p in sub)

@@ -206,29 +206,44 @@ def coef_count(p: PPath) -> int:
     return 4 if not np.any(p.coefs[:, 4:]) else p.coefs.shape[1]
 
 
+def pad_paths(paths: Sequence[PPath], cells: int, joints: int | None = None,
+              coefs_n: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """breaks (B, cells+1), coefs (B, cells, D, d), stops (B, cells+1): B paths padded
+    with empty cells at the end (and zero joints, d = max(dofs, joints)) into preallocated
+    arrays (per path a few slice copies: stacking per-path pads cost ~60 us a path, more
+    than half the batch goal for 1000 paths); D = coefs_n, default the largest
+    ``coef_count``."""
+    need = max(coef_count(p) for p in paths)
+    D = need if coefs_n is None else coefs_n
+    if D < need:
+        raise ValueError("coefs_n drops non-zero coefficients")
+    if any(cells < p.pieces for p in paths):
+        raise ValueError("cells < path pieces")
+    B = len(paths)
+    d = max(max(p.dof for p in paths), joints or 0)
+    breaks = np.empty((B, cells + 1))
+    stops = np.ones((B, cells + 1), bool)
+    coefs = np.zeros((B, cells, D, d))
+    for b, p in enumerate(paths):
+        P, n = p.pieces, min(D, p.coefs.shape[1])
+        breaks[b, :P + 1] = p.breaks
+        breaks[b, P + 1:] = p.breaks[-1]
+        stops[b, :P + 1] = p.stops
+        coefs[b, :P, :n, :p.dof] = p.coefs[:, :n]
+        # the end point: the last piece at its full length
+        last = p.coefs[-1]
+        x = p.breaks[-1] - p.breaks[-2]
+        coefs[b, P:, 0, :p.dof] = (x ** np.arange(last.shape[0])) @ last
+    return breaks, coefs, stops
+
+
 def pad_path(p: PPath, cells: int, joints: int | None = None, coefs_n: int | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """breaks (cells+1,), coefs (cells, D, joints), stops (cells+1,): the path padded with
-    empty cells at the end (and zero joints); D = coefs_n, default ``coef_count(p)``."""
-    P = p.pieces
-    if cells < P:
-        raise ValueError("cells < path pieces")
-    d = max(p.dof, joints or 0)
-    D = coef_count(p) if coefs_n is None else coefs_n
-    if D < coef_count(p):
-        raise ValueError("coefs_n drops non-zero coefficients")
-    breaks = np.full(cells + 1, p.breaks[-1])
-    breaks[:P + 1] = p.breaks
-    stops = np.ones(cells + 1, bool)
-    stops[:P + 1] = p.stops
-    coefs = np.zeros((cells, D, d))
-    n = min(D, p.coefs.shape[1])
-    coefs[:P, :n, :p.dof] = p.coefs[:, :n]
-    # the end point: the last piece at its full length
-    last = p.coefs[-1]
-    x = p.breaks[-1] - p.breaks[-2]
-    coefs[P:, 0, :p.dof] = (x ** np.arange(last.shape[0])) @ last
-    return breaks, coefs, stops
+    empty cells at the end (and zero joints); D = coefs_n, default ``coef_count(p)``
+    (``pad_paths`` of one path)."""
+    breaks, coefs, stops = pad_paths([p], cells, joints, coefs_n)
+    return breaks[0], coefs[0], stops[0]
 
 
 @partial(jax.jit, static_argnames=("mode", "rounds", "verify"))
@@ -376,11 +391,8 @@ def plan_batch(paths: Sequence[PPath], vmax: Any, amax: Any, jmax: Any, *,
     d = paths[0].dof
     if any(p.dof != d for p in paths):
         raise user_error("msrs", "paths", [p.dof for p in paths], "the same number of joints")
-    cells = bucket(max(p.pieces for p in paths))
     dj = joint_bucket(d)
-    D = max(coef_count(p) for p in paths)
-    padded = [pad_path(p, cells, dj, D) for p in paths]
-    stack = [np.stack([x[i] for x in padded]) for i in range(3)]
+    stack = pad_paths(paths, bucket(max(p.pieces for p in paths)), dj)
     lims = [pad_limits(np.broadcast_to(np.asarray(x, np.float64), (B, d)), dj)
             for x in (vmax, amax, jmax)]
     with jax.enable_x64(True):
