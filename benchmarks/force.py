@@ -157,12 +157,10 @@ def main(argv: list[str] | None = None) -> int:
 
     jax.config.update("jax_enable_x64", True)  # float32 runs keep float32 arrays
     import jax.numpy as jnp
-    from jax.sharding import NamedSharding
-    from jax.sharding import PartitionSpec as P
-    from jaxdex.kernels.devices import local_mesh
     from jaxdex.kernels.force import default_params, solve_relaxed
 
     from jaxdex.force import random_problems
+    from jaxdex.sharding import chain_mesh, shard_chains
 
     n_study = 400 if args.quick else 10_000
     batches = (1, 4096) if args.quick else (1, 16, 256, 4096, 16384, 65536)
@@ -297,18 +295,12 @@ def main(argv: list[str] | None = None) -> int:
     def clar_now():
         return clarabel(pr3, limit=CLAR_N)[2]
 
-    def on_devices(x, dt, devices):
-        """x as a JAX array of dtype dt, split over the first ``devices`` devices along
-        its batch axis when they divide it (where a caller of a sharded solve holds it)."""
-        a = jnp.asarray(x, dt)
-        if devices > 1 and a.shape[0] % devices == 0:
-            a = jax.device_put(a, NamedSharding(local_mesh(devices, "batch"), P("batch")))
-        return a
-
     def measure(dtn, warm, B, tile, label, devices=1, fast=False):
         dt = jnp.dtype(dtn)
         rep = np.resize(np.arange(len(pr3["mu"])), B)
-        data = {key: on_devices(v[rep], dt, devices) for key, v in pr3.items() if key != "shape"}
+        data = {key: jnp.asarray(v[rep], dt) for key, v in pr3.items() if key != "shape"}
+        if devices > 1:  # split over the devices, where a caller of a sharded solve holds it
+            data = shard_chains(data, chain_mesh(B, jax.local_devices()[:devices]))
         its = WARM if warm else FAST["iters"] if fast else COLD
         prm = fast_params if fast else None
         init = None

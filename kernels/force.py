@@ -412,8 +412,6 @@ def solve_relaxed(
         init_f, rest = rest[0], rest[1:]
     if init_u is not None:
         init_u, rest = rest[0], rest[1:]
-    if shared:
-        rest = ptail
 
     def run(problem, init_f, init_u, rest):
         """Solve flattened problems (n, ...) -> RelaxedResult with leading axis n."""
@@ -431,12 +429,12 @@ def solve_relaxed(
         z, u = _admm_run(pre, init_f, init_u, rho, alpha, eps2, planar, iters, adapt_every, dt)
         return _finish(pre, z, u, tol, eps, smooth, n)
 
-    args = (tuple(flat[:8]), init_f, init_u) + (() if shared else (tuple(rest),))
-    common = tuple(rest) if shared else ()  # scalars, not split into chunks or devices
+    args = (tuple(flat[:8]), init_f, init_u, tuple(rest))  # rest: () when shared
+    common = tuple(ptail) if shared else ()  # scalars, not split into chunks or devices
     B = flat[0].shape[0]
 
     def solve(args, common):
-        return _in_chunks(lambda xs: run(*xs, *((common,) if shared else ())), args, tile)
+        return _in_chunks(lambda xs: run(*xs[:3], xs[3] + common), args, tile)
 
     if devices > 1:
         per = max(tile, 1)
