@@ -113,19 +113,15 @@ class PathSpec:
         return cubic_spline(self.points, self.knots, sub=s)
 
 
-def _shift(c: np.ndarray, delta: float) -> np.ndarray:
-    """Re-expand local coefficients c (6, d) about x = delta."""
+def _subdivided(c: np.ndarray, lam0: np.ndarray, h: np.ndarray, sub: int):
+    """Pieces c (n, 6, d) on [lam0, lam0 + h) (n,) each cut into ``sub`` cells: breaks
+    (n * sub,) and local coefficients (n * sub, 6, d), re-expanded about each cell start."""
+    delta = h[:, None] * np.arange(sub) / sub  # (n, sub)
     m = np.arange(DEG)
-    k = m[None, :]
-    T = np.where(k >= m[:, None], _BINOM * float(delta) ** np.maximum(k - m[:, None], 0), 0.0)
-    return T @ c
-
-
-def _subdivide(breaks: list, coefs: list, c: np.ndarray, lam0: float, h: float, sub: int):
-    for s in range(sub):
-        d = h * s / sub
-        breaks.append(lam0 + d)
-        coefs.append(_shift(c, d))
+    e = m[None, :] - m[:, None]  # k - m
+    T = np.where(e >= 0, _BINOM * delta[..., None, None] ** np.maximum(e, 0), 0.0)
+    coefs = T @ c[:, None]  # (n, sub, 6, d)
+    return (lam0[:, None] + delta).reshape(-1), coefs.reshape((-1,) + c.shape[1:])
 
 
 def polyline(points: np.ndarray, blend: float = 0.0, *, sub: int = 4) -> PPath:
@@ -135,53 +131,54 @@ def polyline(points: np.ndarray, blend: float = 0.0, *, sub: int = 4) -> PPath:
     seg = np.diff(p, axis=0)
     seglen = np.linalg.norm(seg, axis=1)
     u = seg / seglen[:, None]
-    breaks: list[float] = []
-    coefs: list[np.ndarray] = []
-    stops: list[bool] = []
-    plam = np.full(n, np.nan)
-    lam = 0.0
-    start = p[0].copy()
-    plam[0] = 0.0
-    for i in range(n - 1):
-        b_in = blend if i > 0 else 0.0
-        b_out = blend if i < n - 2 else 0.0
-        # straight piece from `start` to the blend start before corner i+1
-        length = seglen[i] - b_in - b_out
-        c = np.zeros((DEG, d))
-        c[0] = start
-        c[1] = u[i]
-        if length > 0:
-            breaks.append(lam)
-            coefs.append(c)
-            stops.append(len(stops) == 0 or blend == 0.0)
-            lam += length
-        end = start + length * u[i]
-        if b_out > 0:
-            # quintic Hermite blend around corner i+1 over lambda length h = 2 b
-            h = 2.0 * blend
-            p0, p1 = end, p[i + 1] + blend * u[i + 1]
-            m0, m1 = h * u[i], h * u[i + 1]
-            cs = np.zeros((DEG, d))
-            cs[0] = p0
-            cs[1] = m0
-            cs[3] = -10 * p0 - 6 * m0 - 4 * m1 + 10 * p1
-            cs[4] = 15 * p0 + 8 * m0 + 7 * m1 - 15 * p1
-            cs[5] = -6 * p0 - 3 * m0 - 3 * m1 + 6 * p1
-            cl = cs / h ** np.arange(DEG)[:, None]
-            first = len(breaks)
-            _subdivide(breaks, coefs, cl, lam, h, sub)
-            stops.extend([False] * (len(breaks) - first))
-            lam += h
-            start = p1
-        else:
-            start = p[i + 1].copy()
-            plam[i + 1] = lam
-    breaks.append(lam)
-    stops.append(True)
-    st = np.array(stops, dtype=bool)
+    # per segment i: a straight piece from the end of the blend before corner i (if any)
+    # to the start of the blend after it (if any), then that blend: a quintic Hermite
+    # curve around corner i+1 over lambda length h = 2 b, cut into ``sub`` cells
+    inner = np.arange(n - 1) < n - 2
+    b_in = np.where(np.arange(n - 1) > 0, blend, 0.0)
+    b_out = np.where(inner, blend, 0.0)
+    length = seglen - b_in - b_out
+    start = p[:-1] + b_in[:, None] * u
+    end = start + length[:, None] * u
+    straight = length > 0
+    blended = b_out > 0
+    h = 2.0 * blend
+    # lambda at each piece start: running sum of the straight lengths and blend spans
+    steps = np.stack([np.where(straight, length, 0.0), np.where(blended, h, 0.0)], axis=1)
+    lam = np.concatenate([[0.0], np.cumsum(steps.reshape(-1))])
+    cs = np.zeros((n - 1, DEG, d))
+    cs[:, 0] = start
+    cs[:, 1] = u
+    parts = [cs[:, None]]  # (n - 1, 1 | sub, 6, d) pieces per segment
+    brk = [lam[0:-1:2, None]]
+    if np.any(blended):
+        p0, p1 = end[:-1], p[1:-1] + blend * u[1:]
+        m0, m1 = h * u[:-1], h * u[1:]
+        cb = np.zeros((n - 2, DEG, d))
+        cb[:, 0] = p0
+        cb[:, 1] = m0
+        cb[:, 3] = -10 * p0 - 6 * m0 - 4 * m1 + 10 * p1
+        cb[:, 4] = 15 * p0 + 8 * m0 + 7 * m1 - 15 * p1
+        cb[:, 5] = -6 * p0 - 3 * m0 - 3 * m1 + 6 * p1
+        cb = cb / h ** np.arange(DEG)[:, None]
+        bb, bc = _subdivided(cb, lam[1:-2:2], np.full(n - 2, h), sub)
+        pad = lambda a: np.concatenate([a, np.zeros((1,) + a.shape[1:])])  # noqa: E731
+        parts.append(pad(bc.reshape(n - 2, sub, DEG, d)))
+        brk.append(pad(bb.reshape(n - 2, sub)))
+    keep = np.concatenate([straight[:, None]] + [np.repeat(blended[:, None], sub, 1)]
+                          * (len(parts) - 1), axis=1)
+    coefs = np.concatenate(parts, axis=1)[keep]
+    breaks = np.concatenate([np.concatenate(brk, axis=1)[keep], lam[-1:]])
+    kind = np.concatenate([np.zeros((n - 1, 1), bool)] + [np.ones((n - 1, sub), bool)]
+                          * (len(parts) - 1), axis=1)[keep]
+    st = np.concatenate([~kind & (blend == 0.0), [True]])
+    st[0] = not kind[0]  # the first piece: at rest unless it is a blend cell
     if blend > 0:
         st[1:-1] = False
-    return PPath(np.array(breaks), np.array(coefs), st, "polyline", p, plam, float(blend), sub)
+    plam = np.full(n, np.nan)
+    plam[0] = 0.0
+    plam[1:][~blended] = lam[1:-1:2][~blended]
+    return PPath(breaks, coefs, st, "polyline", p, plam, float(blend), sub)
 
 
 def spline_coefficients(knots: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -229,16 +226,13 @@ def cubic_spline(points: np.ndarray, knots: np.ndarray | None = None, *, sub: in
     x = chord_knots(p) if knots is None else np.asarray(knots, dtype=np.float64)
     x = x - x[0]
     c4 = spline_coefficients(x, p)
-    breaks: list[float] = []
-    coefs: list[np.ndarray] = []
-    for i in range(len(x) - 1):
-        c = np.zeros((DEG, p.shape[1]))
-        c[:4] = c4[i]
-        _subdivide(breaks, coefs, c, x[i], x[i + 1] - x[i], sub)
-    breaks.append(x[-1])
+    c = np.zeros((len(x) - 1, DEG, p.shape[1]))
+    c[:, :4] = c4
+    breaks, coefs = _subdivided(c, x[:-1], np.diff(x), sub)
+    breaks = np.concatenate([breaks, x[-1:]])
     stops = np.zeros(len(breaks), dtype=bool)
     stops[0] = stops[-1] = True
-    return PPath(np.array(breaks), np.array(coefs), stops, "spline", p, x.copy(), 0.0, sub)
+    return PPath(breaks, coefs, stops, "spline", p, x.copy(), 0.0, sub)
 
 
 def evaluate(path: PPath, lam: Any, der: int = 0) -> np.ndarray:
