@@ -785,11 +785,18 @@ def _msum(x):
 
 
 def _kmin(x):
-    return functools.reduce(jnp.minimum, [x[i] for i in range(x.shape[0])])
+    """Minimum over the leading axis, as one reduction (B,).
+
+    Not unrolled like _ksum: XLA CPU fused an unrolled chain of minima (the step length
+    of _max_step) into every (nv,k,B) consumer of its broadcast and recomputed it per
+    element; a reduction is materialised once.
+    """
+    return jnp.min(x, axis=0)
 
 
 def _kmax(x):
-    return functools.reduce(jnp.maximum, [x[i] for i in range(x.shape[0])])
+    """Maximum over the leading axis, as one reduction (B,) (see _kmin)."""
+    return jnp.max(x, axis=0)
 
 
 def _max_step(pre, T, c, dy, q, s):
