@@ -20,14 +20,16 @@ install: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
-# The suite without the end-to-end tests marked slow (target: < 15 min on 2 cores).
+# The suite without the end-to-end tests marked slow (target: < 15 min on 2 cores), in two
+# pytest-xdist workers, one test file each at a time (a file's module fixtures and jitted
+# programs stay in one process; JAX compiles on one core, so two workers use both).
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest tests -m "not slow" --durations=25
+	$(BIN)/python -m pytest tests -m "not slow" -n 2 --dist loadfile --durations=25
 
-# The end-to-end tests marked slow (CI runs them after `make test`).
+# The end-to-end tests marked slow (CI runs them after `make test`), two workers as above.
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest tests -m slow --durations=25
+	$(BIN)/python -m pytest tests -m slow -n 2 --dist loadfile --durations=25
 
 # 1024 chains x 600 steps on box_3f_rotate: feasible, about 1.5 minutes on 2 cores after
 # installation (the scene's own default, 1024 x 550, is
