@@ -47,14 +47,18 @@ Method (branch-free, fixed iteration counts, vmappable over paths of equal P):
    is non-zero at the nodes it crosses; its (A, J) is a trial from the tables (the
    smallest of the chunk's cells at a level, ``trials``), accepted when every cell
    keeps its own limits at the speeds it actually sees (closed-form position at which
-   the S-curve passes a speed, ``scurve_pos``; ``admits``; the trials and the
-   speeds each cell admits them up to depend on the caps only and are computed before
-   the pass scans; a step also takes the original passes' step from the same node, so
-   the speeds are >= the original passes' ones; the original passes on the split
-   cells run in the same two scans, so a plan has one forward and one backward
-   scan). ``chunk_merge``: on those node speeds, and on the original passes' ones
-   (the faster plan is kept; with this second run the mean gain on the 50 benchmark
-   paths is 2.611 %, without it 2.551 %, and seed 3 lost all of its), a dynamic
+   the S-curve passes a speed, ``scurve_pos``; ``admits``). The highest speed at which
+   a cell admits a trial comes from its bounds (``admit_speed``: closed form for the
+   acceleration limits, NEWTON steps and a chord for the jerk cubic, a rigorous lower
+   bound of the exact speed); until 2026-12-21 it was the highest of the 40 table
+   levels whose limits cover the trial, which quantised it (mean gain on the 50
+   benchmark paths 2.611 % then, 3.874 % exact with the settings of then). The trials
+   and these speeds depend on the caps only and are computed before the pass scans; a
+   step also takes the original passes' step from the same node, so the speeds are >=
+   the original passes' ones (computed in the same two scans, ``chunk_speeds``' second
+   output). ``chunk_merge``: on those node speeds (a second run on the original
+   passes' speeds, the faster plan kept, added 0.11 % mean gain for twice the merge
+   work; dropped with the exact admission), a dynamic
    programme picks the fastest split into single cells (one spline each) and chunks of
    2..MERGE cells (one spline each, same trials and check; its states come from an
    associative min-plus scan, the traceback from pointer doubling: log P depth).
@@ -205,20 +209,15 @@ def _improved(breaks, cl: CellLimits, stops, w0, rounds: int, lims: tuple,
         return new, gcap, gstop, best
 
     inner = jnp.concatenate([~stops[1:-1], jnp.zeros((1,), bool)])  # (P,): node i+1
-    up = chunk_tables(tab, cl, inner, True, False, MERGE)
-    dn = chunk_tables(tab, cl, inner, False, True, MERGE)
+    up = chunk_tables(tab, cl, inner, True, False, MERGE, lims)
+    dn = chunk_tables(tab, cl, inner, False, True, MERGE, lims)
 
     def run_on(ws):
         b = _plan_of(ws, cl, breaks, lims, params.cjc, tab, levels=lev)
         b = b._replace(pk=b.pk._replace(time=jnp.where(b.pk.fits, b.pk.time, BIG)))
         return _run_plan(b, cl, tab, grid, breaks, ncap, stops, up, dn)
 
-    # both node speed sets in one vmapped run: one copy of its loops (single-path
-    # latency and compile time), the same work under an outer vmap
-    wc, w = chunk_speeds(up, dn, grid, ncap, w0, cl.h, lev[1], lev[0])
-    runs = jax.vmap(run_on)(jnp.stack([w, wc]))
-    r0, r1 = (jax.tree.map(lambda x, i=i: x[i], runs) for i in (0, 1))
-    run = _select(r1[0].fits & (r1[0].time < r0[0].time), r1, r0)  # on w every cell fits
+    run = run_on(chunk_speeds(up, dn, grid, ncap, w0, cl.h, lev[1], lev[0])[0])
     state = (*run, run[0])
     for _ in range(rounds):  # unrolled: rounds is small and static
         state = one_round(state)

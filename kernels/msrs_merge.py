@@ -150,10 +150,10 @@ def chunk_merge(base: Plan, up: Chunks, dn: Chunks, grid: Array):
     # of the decelerating chunk starting at i - m, dn.c*[i - m, :m+1]
     cells = tuple(tuple(jnp.where(rise[:, m].reshape((P,) + (1,) * (u.ndim - 1)),
                                   u[:, :m + 1], shift(d, m, False)[:, :m + 1])
-                        for u, d in ((up.cA, dn.cA), (up.cJ, dn.cJ), (up.cV, dn.cV)))
+                        for u, d in ((up.cB, dn.cB), (up.cV, dn.cV)))
                   for m in range(M))
     lo_, top_ = (jnp.broadcast_to(y[..., None], A.shape) for y in (lo, top))
-    ok = admits(cells, sel(up.x, g(dn.x)), grid, lo_, top_, A, J, k)
+    ok = admits(cells, sel(up.x, g(dn.x)), grid, lo_, top_, A, J, k, up.amax, up.jmax)
     dist = scurve_dist(lo_, top_, A, J)
     md = up.H[..., None]
     T = scurve_time(top_ - lo_, A, J) + jnp.where(

@@ -42,7 +42,7 @@ def node_speeds(h: Array, lim: Limits, top: Array, ncap: Array, w0: Array) -> Ar
 MERGE = 4  # improved MSRS: most cells in one spline (static)
 
 
-TRIALS = (0, 1, 3, 5, 8, 12)  # trial levels: table levels below a chunk's top (static)
+TRIALS = (0, 2, 4)  # trial levels: table levels below a chunk's top (static)
 
 
 class Chunks(NamedTuple):
@@ -54,23 +54,26 @@ class Chunks(NamedTuple):
     Vm: Array  # (P, M) smallest cell cap
     ok: Array  # (P, M) inside the path, no stop or empty cell inside
     x: Array  # (P, M, M) distance from the slow end to the far side of cell j
-    cA: Array  # (P, M, K) tables of the cell at offset j from i
-    cJ: Array
+    cB: Array  # (P, M, 5, d) bounds of the cell at offset j from i (q'+ / q'- swapped
+    #            for decelerating chunks, so that ``admit_speed`` reads them as accelerating)
     cV: Array  # (P, M) its cap
+    amax: Array  # (d,) joint limits
+    jmax: Array
 
 
 def chunk_tables(tab: Limits, cl: CellLimits, inner: Array, up: bool, ahead: bool,
-            M: int) -> Chunks:
+                 M: int, lims: tuple) -> Chunks:
     """Tables of the chunks of 1..M cells that end at cell i (``ahead``: start at i).
 
     tab (P, K) cell tables; inner (P,) bool: the node after cell i may be crossed with
     non-zero path acceleration; up: accelerating (Au, Ju) or decelerating (Ad, Jd)
     limits. x: the slow end is the node away from cell i, except for decelerating
-    chunks that end at i (slow end: node i+1)."""
+    chunks that end at i (slow end: node i+1). lims: (vmax, amax, jmax) (d,)."""
     tA, tJ = (tab.Au, tab.Ju) if up else (tab.Ad, tab.Jd)
     P = tA.shape[0]
     ar = jnp.arange(P)
-    sA, sJ, sV = [tA], [tJ], [cl.V]
+    B = cl.B if up else cl.B[:, jnp.asarray([1, 0, 2, 3, 4])]
+    sB, sV = [B], [cl.V]
     A, J, H, Vm, ok = [tA], [tJ], [cl.h], [cl.V], [cl.h > 0]
     for m in range(1, M):
         c = ar + m if ahead else ar - m
@@ -78,12 +81,11 @@ def chunk_tables(tab: Limits, cl: CellLimits, inner: Array, up: bool, ahead: boo
         # the node between c and the chunk (ahead: inner[c - 1]; it differs from
         # inner[clip(c) - 1] only where c >= P, outside the path)
         link = shift(inner, m - 1, True) if ahead else sh(inner)
-        sA.append(sh(tA))
-        sJ.append(sh(tJ))
+        sB.append(sh(B))
         sV.append(sh(cl.V))
         hc = sh(cl.h)
-        A.append(jnp.minimum(A[-1], sA[-1]))
-        J.append(jnp.minimum(J[-1], sJ[-1]))
+        A.append(jnp.minimum(A[-1], sh(tA)))
+        J.append(jnp.minimum(J[-1], sh(tJ)))
         H.append(H[-1] + hc)
         Vm.append(jnp.minimum(Vm[-1], sV[-1]))
         ok.append(ok[-1] & (c >= 0) & (c < P) & link & (hc > 0))
@@ -92,7 +94,7 @@ def chunk_tables(tab: Limits, cl: CellLimits, inner: Array, up: bool, ahead: boo
     Hz = jnp.concatenate([jnp.zeros((P, 1), H.dtype), H[:, :-1]], axis=1)  # (P, M)
     x = H[:, :, None] - Hz[:, None, :] if (ahead or up) else jnp.broadcast_to(
         H[:, None, :], (P, M, M))
-    return Chunks(st(A), st(J), H, st(Vm), st(ok), x, st(sA), st(sJ), st(sV))
+    return Chunks(st(A), st(J), H, st(Vm), st(ok), x, st(sB), st(sV), lims[1], lims[2])
 
 
 def shift(a: Array, m: int, ahead: bool) -> Array:
@@ -118,32 +120,62 @@ def trials(tA: Array, tJ: Array, grid: Array, top: Array):
 
 
 def chunk_cells(ch: Chunks) -> tuple:
-    """The cells of the chunks of m + 1 cells, m < M: per m the tables cA, cJ
-    (P, m + 1, K) and caps cV (P, m + 1) of the cells at offsets 0..m (``_umax``)."""
+    """The cells of the chunks of m + 1 cells, m < M: per m the bounds cB (P, m + 1, 5, d)
+    and caps cV (P, m + 1) of the cells at offsets 0..m (``_umax``)."""
     M = ch.cV.shape[-1]
-    return tuple((ch.cA[:, :m + 1], ch.cJ[:, :m + 1], ch.cV[:, :m + 1]) for m in range(M))
+    return tuple((ch.cB[:, :m + 1], ch.cV[:, :m + 1]) for m in range(M))
 
 
-def _umax(cells: tuple, grid: Array, A: Array, J: Array, k: Array) -> Array:
-    """Per cell of each chunk (..., M, T, Mj): the highest table speed (<= its cap, at
-    or above level k) at which the cell admits the trial limits A, J (..., M, T) (BIG
-    for offsets outside the chunk). cells: per chunk size m + 1 the tables cA, cJ
-    (..., m + 1, K) and caps cV (..., m + 1) of its cells (``chunk_cells``; so only the
-    M (M + 1) / 2 cells inside the chunks are tested, and no (..., M, Mj, K) array is
-    built: in the chunk merge its gathers / stacks were the costliest ops of a batch).
-    Masks, not gathers: a gather of a 13-level window around k was 2-3x slower than
-    the 40-level mask; testing every 2nd / 4th level only cut the mean gain 2.55 ->
-    2.33 / 1.79 %. Independent of the speeds, so the passes compute it before their
-    scans."""
+NEWTON = 1  # Newton steps of ``admit_speed`` (static; the chord after 1 / 2 / 3 / 4 steps
+# was up to 5.4 / 0.25 / 5e-4 / 2e-9 % below the exact speed on a test path; mean gain on
+# the 50 benchmark paths 3.445 % with 1, 3.325 % with 2 or 3: the selection is discrete)
+
+
+def admit_speed(B: Array, V: Array, A: Array, J: Array, amax: Array, jmax: Array,
+                newton: int = NEWTON) -> Array:
+    """Highest speed U <= V (...) at which a cell with bounds B (..., 5, d) keeps every
+    joint limit under path acceleration in [0, A] and |path jerk| <= J (A, J (...)):
+    per joint q'+ A + q''+ U^2 <= amax, q'- A + q''- U^2 <= amax (closed form) and
+    m1 J + 3 m2 A U + m3 U^3 <= jmax (a cubic, convex and increasing in U: Newton steps
+    from an upper bound stay above its root, then the chord from U = 0 gives a speed
+    at or below it, so the result is a rigorous lower bound of the exact one, not a
+    table level). Decelerating motion: B with q'+ / q'- swapped (``Chunks.cB``)."""
+    p1, n1, p2, n2, m3 = (B[..., i, :] for i in range(5))
+    a, j = A[..., None], J[..., None]
+    m1, m2 = jnp.maximum(p1, n1), jnp.maximum(p2, n2)
+    ra, rb = amax - p1 * a, amax - n1 * a
+    u2 = jnp.minimum(_sdiv(jnp.maximum(ra, 0.0), p2), _sdiv(jnp.maximum(rb, 0.0), n2))
+    b, c = 3.0 * m2 * a, jmax - m1 * j
+    u = jnp.minimum(jnp.minimum(jnp.sqrt(u2), jnp.cbrt(_sdiv(c, m3))), _sdiv(c, b))
+    # a trial at a cell's own limit leaves ra = -rounding: only a clear excess rejects
+    bad = (jnp.minimum(ra, rb) < -1e-12 * amax) | (c <= 0)
+    u = jnp.where(bad, 0.0, jnp.minimum(u, V[..., None]))
+    for _ in range(newton):
+        f = (m3 * u * u + b) * u - c
+        u = u - jnp.maximum(f, 0.0) / jnp.maximum(3.0 * m3 * u * u + b, 1e-300)
+    f = (m3 * u * u + b) * u - c
+    u = jnp.where(f > 0, u * (c / (f + c)), u)
+    return jnp.min(u, axis=-1) * (1 - 1e-12)
+
+
+def _sdiv(a: Array, b: Array) -> Array:
+    return jnp.where(b > 0, a / jnp.where(b > 0, b, 1.0), BIG)
+
+
+def _umax(cells: tuple, grid: Array, A: Array, J: Array, k: Array, amax: Array,
+          jmax: Array) -> Array:
+    """Per cell of each chunk (..., M, T, Mj): the highest speed (<= its cap) at which the
+    cell admits the trial limits A, J (..., M, T) (``admit_speed``; at least the trial
+    level's speed grid[k], where every cell of the chunk admits them by construction;
+    BIG for offsets outside the chunk). cells: per chunk size m + 1 the bounds and caps
+    of its cells (``chunk_cells``). Independent of the speeds, so the passes compute it
+    before their scans."""
     M = len(cells)
-    ls = jnp.arange(grid.shape[0])
     out = []
-    for m, (cA, cJ, cV) in enumerate(cells):  # chunk of m + 1 cells: its cells j <= m
-        a, j_, kk = A[..., m, :, None, None], J[..., m, :, None, None], k[..., m, :, None, None]
-        adm = ((cA[..., None, :, :] >= a) & (cJ[..., None, :, :] >= j_)
-               & (ls <= kk))  # (..., T, m + 1, K)
-        u = jnp.minimum(jnp.max(jnp.where(adm, grid, 0.0), axis=-1),
-                        cV[..., None, :])  # (..., T, m + 1)
+    for m, (cB, cV) in enumerate(cells):  # chunk of m + 1 cells: its cells j <= m
+        a, j_ = A[..., m, :, None], J[..., m, :, None]  # (..., T, 1)
+        u = admit_speed(cB[..., None, :, :, :], cV[..., None, :], a, j_, amax, jmax)
+        u = jnp.minimum(jnp.maximum(u, grid[k[..., m, :, None]]), cV[..., None, :])
         out.append(jnp.concatenate(
             [u, jnp.full(u.shape[:-1] + (M - m - 1,), BIG, u.dtype)], axis=-1))
     return jnp.stack(out, axis=-3)  # (..., M, T, Mj)
@@ -172,10 +204,10 @@ def _admits_u(umax: Array, x: Array, v0: Array, v1: Array, A: Array, J: Array,
 
 
 def admits(cells: tuple, x: Array, grid: Array, v0: Array, v1: Array, A: Array,
-           J: Array, k: Array) -> Array:
+           J: Array, k: Array, amax: Array, jmax: Array) -> Array:
     """The S-curves v0 -> v1 (..., M, T) with trial limits A, J at levels k keep every
     cell's own limits (``_umax`` of cells, ``_admits_u`` with x)."""
-    return _admits_u(_umax(cells, grid, A, J, k), x, v0, v1, A, J)
+    return _admits_u(_umax(cells, grid, A, J, k, amax, jmax), x, v0, v1, A, J)
 
 
 def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
@@ -201,7 +233,7 @@ def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
         # trials and admitted speeds depend on the caps only: computed for all cells
         # before the scan, which keeps only the speed-dependent part
         A, J, k = trials(ch.A, ch.J, grid, jnp.minimum(cap[:, None], ch.Vm))  # (P, M, T)
-        um = _umax(chunk_cells(ch), grid, A, J, k)  # (P, M, T, Mj)
+        um = _umax(chunk_cells(ch), grid, A, J, k, ch.amax, ch.jmax)  # (P, M, T, Mj)
 
         # one reach call per step for the chunks (M, T) and both pass steps (2, L), its
         # speed-independent parts computed here (fewer ops per scan step: single-path

@@ -143,10 +143,10 @@ def speed_limits(B: Array, U: Array, vmax: Array, amax: Array, jmax: Array,
     return Limits(*out)
 
 
-TABLE = 40  # speed levels of the limit tables of improved MSRS (static)
+TABLE = 20  # speed levels of the limit tables of improved MSRS (static)
 
 
-RATIO = 0.965  # geometric spacing of the table levels
+RATIO = 0.965 ** 2  # geometric spacing of the table levels
 
 
 def speed_grid(V: Array) -> Array:

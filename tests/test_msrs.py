@@ -129,6 +129,43 @@ def test_speed_limits_hold_pointwise_on_cells():
     assert worst > 0.9  # the limits are not vacuous: some constraint is nearly active
 
 
+def test_admit_speed_is_rigorous_and_tight():
+    """The chunk admission speed (closed form + Newton + chord) keeps every joint's
+    bound-based acceleration and jerk inequality at the trial (A, J), is at least the
+    speed whose speed_limits the trial is below, and is tight (1e-4 higher breaks a
+    limit) unless it is the cell cap."""
+    import jax
+    import jax.numpy as jnp
+    from jaxdex.kernels import msrs_passes as KP
+
+    pl = cubic_spline(random_spline(21, n=6))
+    with jax.enable_x64(True):
+        lims = tuple(jnp.asarray(x) for x in (V6, A6, J6))
+        _, B = K.derivative_bounds(jnp.asarray(pl.breaks), jnp.asarray(pl.coefs))
+        V = K.speed_cap(B, *lims)
+        U = V[:, None] * jnp.asarray([0.2, 0.5, 0.8, 1.0])  # (P, 4)
+        L = K.speed_limits(B[:, None], U, *lims, jnp.asarray(0.5))
+        frac = jnp.asarray([1.0, 0.6, 0.1])[:, None, None]  # trials below the limits
+        for A, J, rows in ((L.Au, L.Ju, [0, 1]), (L.Ad, L.Jd, [1, 0])):
+            Bd = B[:, jnp.asarray(rows + [2, 3, 4])][None, :, None]  # (1, P, 1, 5, d)
+            A_, J_ = frac * A, frac * J  # (3, P, 4)
+            u0, u = (np.asarray(KP.admit_speed(Bd, V[None, :, None], A_, J_, lims[1],
+                                                lims[2], n)) for n in (KP.NEWTON, 4))
+            assert np.all(u >= np.asarray(U) * (1 - 1e-5))
+            p1, n1, p2, n2, m3 = (np.asarray(Bd[..., i, :]) for i in range(5))
+            m1, m2 = np.maximum(p1, n1), np.maximum(p2, n2)
+            a, j = np.asarray(A_)[..., None], np.asarray(J_)[..., None]
+            worst = []
+            for x in (u0[..., None], u[..., None], u[..., None] * (1 + 1e-4)):
+                worst.append(np.max(np.maximum(np.maximum(p1 * a + p2 * x**2, n1 * a + n2 * x**2)
+                                               / A6, (m1 * j + 3 * m2 * a * x + m3 * x**3) / J6),
+                                    axis=-1))
+            assert np.all(worst[0] <= 1 + 1e-12) and np.all(worst[1] <= 1 + 1e-12)
+            capped = u >= np.asarray(V)[None, :, None] * (1 - 1e-9)
+            assert np.all(capped | (worst[2] > 1.0))
+            assert not np.all(capped)
+
+
 # ------------------------------------------------------------ limits and geometry
 
 
@@ -384,8 +421,8 @@ def test_chunk_speeds_at_least_the_original_passes():
         ncap = K._node_caps(cl, rs, w0, prm)
         U, L = K._levels(cl, ncap, lims, prm.cjc)
         inner = jnp.concatenate([~rs[1:-1], jnp.zeros((1,), bool)])
-        up = K.chunk_tables(tab, cl, inner, True, False, K.MERGE)
-        dn = K.chunk_tables(tab, cl, inner, False, True, K.MERGE)
+        up = K.chunk_tables(tab, cl, inner, True, False, K.MERGE, lims)
+        dn = K.chunk_tables(tab, cl, inner, False, True, K.MERGE, lims)
         return (K.node_speeds(cl.h, L, U, ncap, w0),
                 K.chunk_speeds(up, dn, grid, ncap, w0, cl.h, L, U))
 
