@@ -128,7 +128,8 @@ def chunk_cells(ch: Chunks) -> tuple:
 
 NEWTON = 1  # Newton steps of ``admit_speed`` (static; the chord after 1 / 2 / 3 / 4 steps
 # was up to 5.4 / 0.25 / 5e-4 / 2e-9 % below the exact speed on a test path; mean gain on
-# the 50 benchmark paths 3.445 % with 1, 3.325 % with 2 or 3: the selection is discrete)
+# the 50 benchmark paths with TABLE 40, TRIALS (0, 2, 5, 9): 3.445 % with 1, 3.325 % with
+# 2 or 3: the chunk and trial choices are discrete)
 
 
 def admit_speed(B: Array, V: Array, A: Array, J: Array, amax: Array, jmax: Array,
