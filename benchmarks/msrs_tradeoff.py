@@ -24,7 +24,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-BASE_TRIALS = (0, 2, 4)
+BASE_TRIALS = (0, 1, 3)
 VARIANTS = [  # name, TABLE, TRIALS
     ("default", 20, BASE_TRIALS),
     ("table 40, 6 trials", 40, (0, 1, 3, 5, 8, 12)),

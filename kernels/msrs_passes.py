@@ -42,7 +42,9 @@ def node_speeds(h: Array, lim: Limits, top: Array, ncap: Array, w0: Array) -> Ar
 MERGE = 4  # improved MSRS: most cells in one spline (static)
 
 
-TRIALS = (0, 2, 4)  # trial levels: table levels below a chunk's top (static)
+TRIALS = (0, 1, 3)  # trial levels: table levels below a chunk's top (static; (0, 2, 4)
+# had 2.875 % mean gain on the 50 benchmark paths but none on configs/paths/spline6.toml,
+# whose chunk-pass speeds then had no plan; (0, 1, 3) 2.817 % and 6.36 % there)
 
 
 class Chunks(NamedTuple):
