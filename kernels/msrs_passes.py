@@ -9,7 +9,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jax import Array
-from jaxdex.kernels.msrs_profile import BIG, UNROLL, CellLimits, Limits, level
+from jaxdex.kernels.msrs_profile import BIG, UNROLL, CellLimits, Limits, level, safe_div
 from jaxdex.kernels.msrs_scurve import reach, reach_consts, scurve_pos
 
 LEVELS = (1.0, 0.95, 0.9, 0.85, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1)
@@ -147,9 +147,9 @@ def admit_speed(B: Array, V: Array, A: Array, J: Array, amax: Array, jmax: Array
     a, j = A[..., None], J[..., None]
     m1, m2 = jnp.maximum(p1, n1), jnp.maximum(p2, n2)
     ra, rb = amax - p1 * a, amax - n1 * a
-    u2 = jnp.minimum(_sdiv(jnp.maximum(ra, 0.0), p2), _sdiv(jnp.maximum(rb, 0.0), n2))
+    u2 = jnp.minimum(safe_div(jnp.maximum(ra, 0.0), p2), safe_div(jnp.maximum(rb, 0.0), n2))
     b, c = 3.0 * m2 * a, jmax - m1 * j
-    u = jnp.minimum(jnp.minimum(jnp.sqrt(u2), jnp.cbrt(_sdiv(c, m3))), _sdiv(c, b))
+    u = jnp.minimum(jnp.minimum(jnp.sqrt(u2), jnp.cbrt(safe_div(c, m3))), safe_div(c, b))
     # a trial at a cell's own limit leaves ra = -rounding: only a clear excess rejects
     bad = (jnp.minimum(ra, rb) < -1e-12 * amax) | (c <= 0)
     u = jnp.where(bad, 0.0, jnp.minimum(u, V[..., None]))
@@ -159,10 +159,6 @@ def admit_speed(B: Array, V: Array, A: Array, J: Array, amax: Array, jmax: Array
     f = (m3 * u * u + b) * u - c
     u = jnp.where(f > 0, u * (c / (f + c)), u)
     return jnp.min(u, axis=-1) * (1 - 1e-12)
-
-
-def _sdiv(a: Array, b: Array) -> Array:
-    return jnp.where(b > 0, a / jnp.where(b > 0, b, 1.0), BIG)
 
 
 def _umax(cells: tuple, grid: Array, A: Array, J: Array, k: Array, amax: Array,

@@ -68,7 +68,8 @@ def cell_index(breaks: Array, lam: Array) -> Array:
     return jnp.sum(lam[:, None] >= breaks[None, 1:-1], axis=1)
 
 
-def _safe_div(a: Array, b: Array) -> Array:
+def safe_div(a: Array, b: Array) -> Array:
+    """a / b where b > 0, else BIG (elementwise)."""
     return jnp.where(b > 0, a / jnp.where(b > 0, b, 1.0), BIG)
 
 
@@ -85,7 +86,7 @@ def derivative_bounds(breaks: Array, coefs: Array, samples: int = 17) -> tuple[A
     c = coefs
     # vertex of the quadratic part of q' (exact for cubic pieces), per joint
     c2, c3 = c[:, 2], c[:, 3]
-    xv = jnp.clip(_safe_div(-c2, 3.0 * jnp.abs(c3)) * jnp.sign(c3), 0.0, h[:, None])  # (P, d)
+    xv = jnp.clip(safe_div(-c2, 3.0 * jnp.abs(c3)) * jnp.sign(c3), 0.0, h[:, None])  # (P, d)
     xv = jnp.where(c3 != 0, xv, 0.0)
     X = jnp.concatenate([jnp.broadcast_to(x[:, :, None], x.shape + (c.shape[-1],)),
                          xv[:, None, :]], axis=1)  # (P, S+1, d)
@@ -110,8 +111,8 @@ def speed_cap(B: Array, vmax: Array, amax: Array, jmax: Array) -> Array:
     m1 = jnp.maximum(B[..., 0, :], B[..., 1, :])
     m2 = jnp.maximum(B[..., 2, :], B[..., 3, :])
     m3 = B[..., 4, :]
-    vk = jnp.minimum(_safe_div(vmax, m1), jnp.sqrt(_safe_div(amax, m2)))
-    vk = jnp.minimum(vk, jnp.cbrt(_safe_div(jmax, m3)))
+    vk = jnp.minimum(safe_div(vmax, m1), jnp.sqrt(safe_div(amax, m2)))
+    vk = jnp.minimum(vk, jnp.cbrt(safe_div(jmax, m3)))
     return jnp.clip(jnp.min(vk, axis=-1) * (1.0 - 1e-9), TINY, BIG)
 
 
@@ -130,15 +131,15 @@ def speed_limits(B: Array, U: Array, vmax: Array, amax: Array, jmax: Array,
     Uc = U[..., None]
     U2 = Uc**2
     jr = jmax - m3 * Uc**3
-    ja = _safe_div(cjc * jr, 3.0 * m2 * Uc)
+    ja = safe_div(cjc * jr, 3.0 * m2 * Uc)
     rp, rn = amax - p2 * U2, amax - n2 * U2
     out = []
     for a1, a2 in ((p1, n1), (n1, p1)):
-        ak = jnp.minimum(jnp.minimum(_safe_div(rp, a1), _safe_div(rn, a2)), ja)
+        ak = jnp.minimum(jnp.minimum(safe_div(rp, a1), safe_div(rn, a2)), ja)
         ak = jnp.where((rp < 0) | (rn < 0), 0.0, ak)
         A = jnp.clip(jnp.min(ak, axis=-1), TINY, BIG)
         left = jnp.maximum(jr - 3.0 * m2 * Uc * A[..., None], 0.0)
-        J = jnp.clip(jnp.min(_safe_div(left, m1), axis=-1), TINY, BIG)
+        J = jnp.clip(jnp.min(safe_div(left, m1), axis=-1), TINY, BIG)
         out += [A, J]
     return Limits(*out)
 
