@@ -55,10 +55,9 @@ Method (branch-free, fixed iteration counts, vmappable over paths of equal P):
    benchmark paths 2.611 % then, 3.874 % exact with the settings of then). The trials
    and these speeds depend on the caps only and are computed before the pass scans; a
    step also takes the original passes' step from the same node, so the speeds are >=
-   the original passes' ones (computed in the same two scans, ``chunk_speeds``' second
-   output). ``chunk_merge``: on those node speeds (a second run on the original
-   passes' speeds, the faster plan kept, added 0.11 % mean gain for twice the merge
-   work; dropped with the exact admission), a dynamic
+   the original passes' ones. ``chunk_merge``: on those node speeds (a second run on
+   the original passes' speeds, the faster plan kept, added 0.11 % mean gain for twice
+   the merge work; dropped with the exact admission), a dynamic
    programme picks the fastest split into single cells (one spline each) and chunks of
    2..MERGE cells (one spline each, same trials and check; its states come from an
    associative min-plus scan, the traceback from pointer doubling: log P depth).
@@ -182,10 +181,10 @@ def _original(breaks, cl: CellLimits, stops, w0, lims: tuple, params: MSRSParams
 
 def _improved(breaks, cl: CellLimits, stops, w0, rounds: int, lims: tuple,
               params: MSRSParams) -> Plan:
-    """Improved MSRS on cells cl: the faster chunk merge (``chunk_merge``) on the node
-    speeds of the original passes and of ``chunk_speeds`` (on the latter a single cell
-    need not fit, and the merge may find no plan), then ``rounds`` greedy rounds; the
-    caller compares the result with the original plan."""
+    """Improved MSRS on cells cl: the chunk merge (``chunk_merge``) on the node speeds
+    of ``chunk_speeds`` (a single cell need not fit there, and the merge may find no
+    plan), then ``rounds`` greedy rounds; the caller compares the result with the
+    original plan."""
     grid = speed_grid(cl.V)
     tab = speed_table(cl.B, grid, lims, params.cjc)  # (P, K)
     ncap = _node_caps(cl, stops, w0, params)
@@ -217,7 +216,7 @@ def _improved(breaks, cl: CellLimits, stops, w0, rounds: int, lims: tuple,
         b = b._replace(pk=b.pk._replace(time=jnp.where(b.pk.fits, b.pk.time, BIG)))
         return _run_plan(b, cl, tab, grid, breaks, ncap, stops, up, dn)
 
-    run = run_on(chunk_speeds(up, dn, grid, ncap, w0, cl.h, lev[1], lev[0])[0])
+    run = run_on(chunk_speeds(up, dn, grid, ncap, w0, cl.h, lev[1], lev[0]))
     state = (*run, run[0])
     for _ in range(rounds):  # unrolled: rounds is small and static
         state = one_round(state)

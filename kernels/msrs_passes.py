@@ -210,11 +210,9 @@ def admits(cells: tuple, x: Array, grid: Array, v0: Array, v1: Array, A: Array,
 
 
 def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
-                 h: Array, lim: Limits, top: Array) -> tuple[Array, Array]:
+                 h: Array, lim: Limits, top: Array) -> Array:
     """Node speeds (P+1,) of passes whose steps may span 1..M cells with one S-curve
-    (zero path acceleration only at its ends, not at the nodes it crosses), and those
-    of the original passes (``node_speeds``) on the same cells, computed in the same two
-    scans (no scans of their own).
+    (zero path acceleration only at its ends, not at the nodes it crosses).
 
     up: tables of the accelerating chunks ending at each cell, dn: of the decelerating
     ones starting there (``chunk_tables``). Trial limits of a chunk: the smallest of its
@@ -224,49 +222,44 @@ def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
     (``admits``), and at least the step of the original passes (``pass_step``: h (P,),
     lim, top (P, K) the limits of each cell at its speed levels) from the same node, so
     the result is >= the original passes' speeds node by node; the forward passes are
-    capped by ncap, the backward ones by their forward ones. Returns (chunk speeds,
-    original passes' speeds)."""
+    capped by ncap, the backward ones by their forward ones."""
     M = up.H.shape[1]
 
-    def passes(ch, cap, pcap, start, LA, LJ, reverse):
+    def passes(ch, cap, start, LA, LJ, reverse):
         # trials and admitted speeds depend on the caps only: computed for all cells
         # before the scan, which keeps only the speed-dependent part
         A, J, k = trials(ch.A, ch.J, grid, jnp.minimum(cap[:, None], ch.Vm))  # (P, M, T)
         um = _umax(chunk_cells(ch), grid, A, J, k, ch.amax, ch.jmax)  # (P, M, T, Mj)
 
-        # one reach call per step for the chunks (M, T) and both pass steps (2, L), its
+        # one reach call per step for the chunks (M, T) and the pass step (L,), its
         # speed-independent parts computed here (fewer ops per scan step: single-path
         # latency is per-op overhead)
         T_, L = A.shape[-1], LA.shape[-1]
         n = M * T_
         fl = lambda a, b: jnp.concatenate(  # noqa: E731
-            [a.reshape(a.shape[0], n), jnp.broadcast_to(b, (b.shape[0], 2, L)).reshape(
-                b.shape[0], 2 * L)], axis=1)
-        d_all = fl(jnp.broadcast_to(ch.H[..., None], A.shape), h[:, None, None])
-        A_all, J_all = fl(A, LA[:, None]), fl(J, LJ[:, None])
+            [a.reshape(a.shape[0], n), jnp.broadcast_to(b, (b.shape[0], L))], axis=1)
+        d_all = fl(jnp.broadcast_to(ch.H[..., None], A.shape), h[:, None])
+        A_all, J_all = fl(A, LA), fl(J, LJ)
         rc = reach_consts(d_all, A_all, J_all)
 
-        def step(carry, xs):  # hist[m]: speed at the far node of the chunk of m+1 cells
-            hist, wp = carry
-            Vm, ok, x, A, J, gk, um, ci, pc, ui, da, Aa, Ja, rc = xs
+        def step(hist, xs):  # hist[m]: speed at the far node of the chunk of m+1 cells
+            Vm, ok, x, A, J, gk, um, ci, ui, da, Aa, Ja, rc = xs
             hs = jnp.broadcast_to(hist[:, None], A.shape)
-            r = reach(jnp.concatenate([hs.reshape(-1), jnp.full((L,), hist[0]),
-                                       jnp.full((L,), wp)]), da, Aa, Ja, rc)
+            r = reach(jnp.concatenate([hs.reshape(-1), jnp.full((L,), hist[0])]), da, Aa,
+                      Ja, rc)
             v = jnp.minimum(r[:n].reshape(A.shape), Vm[:, None]) * (1 - 1e-9)
             good = _admits_u(um, x, hs, v, A, J, tri=False)
             v = jnp.where(good, v, jnp.minimum(v, gk))
-            bi = jnp.max(jnp.minimum(ui, r[n:n + L]))  # pass_step(hist[0], .., BIG)
+            bi = jnp.max(jnp.minimum(ui, r[n:]))  # pass_step(hist[0], .., BIG)
             wn = jnp.minimum(ci, jnp.maximum(bi, jnp.max(jnp.where(ok[:, None], v, 0.0))))
-            wp = jnp.minimum(pc, jnp.max(jnp.minimum(ui, r[n + L:])))  # the original passes
-            return (jnp.concatenate([wn[None], hist[:-1]]), wp), (wn, wp)
+            return jnp.concatenate([wn[None], hist[:-1]]), wn
 
         h0 = jnp.zeros((M,), h.dtype).at[0].set(start)
-        xs = (ch.Vm, ch.ok, ch.x, A, J, grid[k], um, cap, pcap, top, d_all, A_all, J_all, rc)
-        return jax.lax.scan(step, (h0, start), xs, reverse=reverse, unroll=UNROLL)[1]
+        xs = (ch.Vm, ch.ok, ch.x, A, J, grid[k], um, cap, top, d_all, A_all, J_all, rc)
+        return jax.lax.scan(step, h0, xs, reverse=reverse, unroll=UNROLL)[1]
 
     ws = jnp.minimum(w0, ncap[0])
-    wf, pf = passes(up, ncap[1:], ncap[1:], ws, lim.Au, lim.Ju, False)
-    wf, pf = (jnp.concatenate([ws[None], x]) for x in (wf, pf))
+    wf = jnp.concatenate([ws[None], passes(up, ncap[1:], ws, lim.Au, lim.Ju, False)])
     end = jnp.zeros((1,), h.dtype)
-    wb, pb = passes(dn, wf[:-1], pf[:-1], end[0], lim.Ad, lim.Jd, True)
-    return jnp.concatenate([wb, end]), jnp.concatenate([pb, end])
+    wb = passes(dn, wf[:-1], end[0], lim.Ad, lim.Jd, True)
+    return jnp.concatenate([wb, end])

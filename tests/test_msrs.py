@@ -401,8 +401,7 @@ def test_chunk_split_dp_and_traceback_match_sequential():
 def test_chunk_speeds_at_least_the_original_passes():
     """The chunk passes take the original passes' step from the same node as one of
     their options: their node speeds are >= the original passes' ones on the same cells,
-    node by node, and some exceed them (where a chunk reaches further); the original
-    passes computed in the same scans equal ``node_speeds``."""
+    node by node, and some exceed them (where a chunk reaches further)."""
     import jax
     import jax.numpy as jnp
 
@@ -427,8 +426,7 @@ def test_chunk_speeds_at_least_the_original_passes():
                 K.chunk_speeds(up, dn, grid, ncap, w0, cl.h, L, U))
 
     with jax.enable_x64(True):
-        w, (ws, wp) = jax.tree.map(np.asarray, jax.jit(both)(b, c, st))
-    np.testing.assert_allclose(wp, w, rtol=1e-12, atol=0)
+        w, ws = jax.tree.map(np.asarray, jax.jit(both)(b, c, st))
     assert np.all(ws >= w * (1 - 1e-12))
     assert np.any(ws > w * (1 + 1e-6))
 
