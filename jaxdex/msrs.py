@@ -14,7 +14,7 @@ Precision: the kernels run in float64 inside a local ``jax.enable_x64(True)`` co
 the global flag is not touched. Padding (so that few shapes are compiled): paths are
 padded with zero-length cells at the end to a multiple of 16 cells (at least 32; at least
 16 for the tail that a re-plan plans), and with zero joints (unit limits, no constraint)
-to the next power of two >= 8 joints;
+to an even number >= 6 of joints;
 ``plan_batch`` pads a list of paths (same number of joints) to one size and vmaps the
 kernel over them, split over the local devices (``plan_batch_kernel``; on CPU one per
 core with ``jaxdex.jaxsetup.use_host_devices``, as the jaxdex command does). Cubic paths
@@ -188,8 +188,10 @@ def bucket(n: int, least: int = 32, step: int = 16) -> int:
 
 
 def joint_bucket(d: int) -> int:
-    """Padded joint count (extra joints have zero path derivatives and unit limits)."""
-    return max(8, 1 << (int(d) - 1).bit_length())
+    """Padded joint count: d rounded up to even, at least 6 (extra joints have zero path
+    derivatives and unit limits). Until 2026-12-21 the next power of two >= 8: a 6-joint
+    robot then paid ~10 % more kernel time for 2 empty joints."""
+    return max(6, int(d) + int(d) % 2)
 
 
 def pad_limits(lim: np.ndarray, d: int) -> np.ndarray:
