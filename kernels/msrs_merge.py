@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 from jaxdex.kernels.msrs_law import Plan
-from jaxdex.kernels.msrs_passes import Chunks, admits, shift, trials
+from jaxdex.kernels.msrs_passes import Chunks, admits, cell_consts, shift, trials
 from jaxdex.kernels.msrs_profile import BIG, UNROLL, CellLimits, Limits, table_lookup
 from jaxdex.kernels.msrs_scurve import scurve_dist, scurve_time
 
@@ -148,9 +148,9 @@ def chunk_merge(base: Plan, up: Chunks, dn: Chunks, grid: Array):
     A, J, k = trials(sel(up.A, g(dn.A)), sel(up.J, g(dn.J)), grid, top)  # (P, M, T)
     # the cells of the chunk of m+1 cells ending at i: up.c*[i, :m+1] (rising) or those
     # of the decelerating chunk starting at i - m, dn.c*[i - m, :m+1]
-    cells = tuple(tuple(jnp.where(rise[:, m].reshape((P,) + (1,) * (u.ndim - 1)),
-                                  u[:, :m + 1], shift(d, m, False)[:, :m + 1])
-                        for u, d in ((up.cB, dn.cB), (up.cV, dn.cV)))
+    cells = tuple(cell_consts(*(jnp.where(rise[:, m].reshape((P,) + (1,) * (u.ndim - 1)),
+                                          u[:, :m + 1], shift(d, m, False)[:, :m + 1])
+                                for u, d in ((up.cB, dn.cB), (up.cV, dn.cV))))
                   for m in range(M))
     lo_, top_ = (jnp.broadcast_to(y[..., None], A.shape) for y in (lo, top))
     ok = admits(cells, sel(up.x, g(dn.x)), grid, lo_, top_, A, J, k, up.amax, up.jmax)

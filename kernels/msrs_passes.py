@@ -9,7 +9,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jax import Array
-from jaxdex.kernels.msrs_profile import BIG, UNROLL, CellLimits, Limits, level, safe_div
+from jaxdex.kernels.msrs_profile import BIG, TINY, UNROLL, CellLimits, Limits, level
 from jaxdex.kernels.msrs_scurve import reach, reach_consts, scurve_pos
 
 LEVELS = (1.0, 0.95, 0.9, 0.85, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1)
@@ -121,11 +121,22 @@ def trials(tA: Array, tJ: Array, grid: Array, top: Array):
     return (jnp.take_along_axis(tA, k, -1), jnp.take_along_axis(tJ, k, -1), k)
 
 
+def cell_consts(cB: Array, cV: Array) -> tuple:
+    """The trial-independent parts of ``admit_speed`` of cells with bounds cB (P, Mc, 5, d)
+    and caps cV (P, Mc), laid out with the cells last: per joint (d, Mc, P) p1, n1,
+    1/p2, 1/n2, m1, 3 m2, m3, 1/m3, 1/(3 m2) (1/0 = inf), and the caps (Mc, P). (With P
+    the minor axis the per-trial arithmetic of ``_umax`` is elementwise on contiguous
+    rows; on (..., d) rows XLA CPU ran it about 4x slower.)"""
+    C = admit_consts(jnp.swapaxes(cB, 0, 1))
+    return jax.lax.optimization_barrier((C, cV.T))
+
+
 def chunk_cells(ch: Chunks) -> tuple:
-    """The cells of the chunks of m + 1 cells, m < M: per m the bounds cB (P, m + 1, 5, d)
-    and caps cV (P, m + 1) of the cells at offsets 0..m (``_umax``)."""
+    """The cells of the chunks of m + 1 cells, m < M: per m the ``cell_consts`` of the
+    cells at offsets 0..m (``_umax``)."""
+    C, V = cell_consts(ch.cB, ch.cV)  # (d, M, P), (M, P)
     M = ch.cV.shape[-1]
-    return tuple((ch.cB[:, :m + 1], ch.cV[:, :m + 1]) for m in range(M))
+    return tuple((tuple(x[:, :m + 1] for x in C), V[:m + 1]) for m in range(M))
 
 
 NEWTON = 1  # Newton steps of ``admit_speed`` (static; the chord after 1 / 2 / 3 / 4 steps
@@ -134,79 +145,129 @@ NEWTON = 1  # Newton steps of ``admit_speed`` (static; the chord after 1 / 2 / 3
 # 2 or 3: the chunk and trial choices are discrete)
 
 
+def admit_consts(B: Array) -> tuple:
+    """p1, n1, 1/p2, 1/n2, m1, 3 m2, m3, 1/m3, 1/(3 m2), each (d, ...), of bounds B
+    (..., 5, d) (1/0 = inf): what ``admit_from`` needs of a cell, joints first."""
+    p1, n1, p2, n2, m3 = (jnp.moveaxis(B[..., i, :], -1, 0) for i in range(5))
+    m1, m2 = jnp.maximum(p1, n1), 3.0 * jnp.maximum(p2, n2)
+    rec = lambda x: jnp.where(x > 0, 1.0 / jnp.where(x > 0, x, 1.0), jnp.inf)  # noqa: E731
+    return p1, n1, rec(p2), rec(n2), m1, m2, m3, rec(m3), rec(m2)
+
+
+def cbrt_up(z: Array) -> Array:
+    """cbrt(z) for z > 0 to ~1e-6 (from above in exact arithmetic): an exponent-bit
+    estimate and two Newton steps, elementwise arithmetic only (jnp.cbrt is a scalar
+    library call on XLA CPU, ~25x the cost of a multiply-add here)."""
+    it, c = (jnp.int64, 0x2A9F7893782DA1CE) if z.dtype == jnp.float64 else (jnp.int32,
+                                                                         0x2A5137A0)
+    y = jax.lax.bitcast_convert_type(jax.lax.bitcast_convert_type(z, it) // 3 + c, z.dtype)
+    for _ in range(2):
+        y = y - (y * y * y - z) / (3.0 * y * y)
+    return y
+
+
+def admit_from(C: tuple, V: Array, A: Array, J: Array, amax: Array, jmax: Array,
+               newton: int = NEWTON) -> Array:
+    """``admit_speed`` of cells given by their ``admit_consts`` C (each (d, ...)), per
+    joint on (...) arrays (no reduction over a minor joint axis)."""
+    d = C[0].shape[0]
+    ia = jnp.where(A > 0, 1.0 / jnp.where(A > 0, A, 1.0), BIG)
+    per = []
+    u2 = cm = cb = bad = None
+    for q in range(d):
+        p1, n1, ip2, in2, m1, m23, m3, im3, i3m2 = (x[q] for x in C)
+        ra, rb = amax[q] - p1 * A, amax[q] - n1 * A
+        t = jnp.minimum(jnp.where(ip2 < jnp.inf, jnp.maximum(ra, 0.0) * ip2, BIG),
+                        jnp.where(in2 < jnp.inf, jnp.maximum(rb, 0.0) * in2, BIG))
+        b, c = m23 * A, jmax[q] - m1 * J
+        # a trial at a cell's own limit leaves ra = -rounding: only a clear excess rejects
+        bq = (jnp.minimum(ra, rb) < -1e-12 * amax[q]) | (c <= 0)
+        tm = jnp.where(im3 < jnp.inf, c * im3, BIG)
+        tb = jnp.where(b > 0, c * i3m2, BIG)
+        if q == 0:
+            u2, cm, cb, bad = t, tm, tb, bq
+        else:
+            u2, cm, cb, bad = (jnp.minimum(u2, t), jnp.minimum(cm, tm), jnp.minimum(cb, tb),
+                               bad | bq)
+        per.append((m3, b, c))
+    # one start for every joint: the smallest of their upper bounds (any start > 0 gives a
+    # rigorous result below; a lower one is tighter for the joints it is above)
+    u = jnp.minimum(jnp.minimum(jnp.sqrt(u2), cbrt_up(jnp.maximum(cm, TINY))),
+                    jnp.minimum(jnp.where(cb < BIG, cb * ia, BIG), V))
+    u = jnp.where(bad, 0.0, u)
+    out = None
+    for m3, b, c in per:
+        v = u
+        for _ in range(newton):
+            f = (m3 * v * v + b) * v - c
+            v = v - jnp.maximum(f, 0.0) / jnp.maximum(3.0 * m3 * v * v + b, 1e-300)
+        f = (m3 * v * v + b) * v - c
+        v = jnp.where(f > 0, v * (c / (f + c)), v)
+        out = v if out is None else jnp.minimum(out, v)
+    return jnp.where(bad, 0.0, out) * (1 - 1e-12)
+
+
 def admit_speed(B: Array, V: Array, A: Array, J: Array, amax: Array, jmax: Array,
                 newton: int = NEWTON) -> Array:
     """Highest speed U <= V (...) at which a cell with bounds B (..., 5, d) keeps every
     joint limit under path acceleration in [0, A] and |path jerk| <= J (A, J (...)):
     per joint q'+ A + q''+ U^2 <= amax, q'- A + q''- U^2 <= amax (closed form) and
-    m1 J + 3 m2 A U + m3 U^3 <= jmax (a cubic, convex and increasing in U: Newton steps
-    from an upper bound stay above its root, then the chord from U = 0 gives a speed
-    at or below it, so the result is a rigorous lower bound of the exact one, not a
-    table level). Decelerating motion: B with q'+ / q'- swapped (``Chunks.cB``)."""
-    p1, n1, p2, n2, m3 = (B[..., i, :] for i in range(5))
-    a, j = A[..., None], J[..., None]
-    m1, m2 = jnp.maximum(p1, n1), jnp.maximum(p2, n2)
-    ra, rb = amax - p1 * a, amax - n1 * a
-    u2 = jnp.minimum(safe_div(jnp.maximum(ra, 0.0), p2), safe_div(jnp.maximum(rb, 0.0), n2))
-    b, c = 3.0 * m2 * a, jmax - m1 * j
-    u = jnp.minimum(jnp.minimum(jnp.sqrt(u2), jnp.cbrt(safe_div(c, m3))), safe_div(c, b))
-    # a trial at a cell's own limit leaves ra = -rounding: only a clear excess rejects
-    bad = (jnp.minimum(ra, rb) < -1e-12 * amax) | (c <= 0)
-    u = jnp.where(bad, 0.0, jnp.minimum(u, V[..., None]))
-    for _ in range(newton):
-        f = (m3 * u * u + b) * u - c
-        u = u - jnp.maximum(f, 0.0) / jnp.maximum(3.0 * m3 * u * u + b, 1e-300)
-    f = (m3 * u * u + b) * u - c
-    u = jnp.where(f > 0, u * (c / (f + c)), u)
-    return jnp.min(u, axis=-1) * (1 - 1e-12)
+    m1 J + 3 m2 A U + m3 U^3 <= jmax (a cubic, convex and increasing in U: from a start
+    above its root Newton steps stay above it, then the chord from U = 0 gives a speed
+    at or below it; from a start below it the start itself is below; so the result is a
+    rigorous lower bound of the exact one, not a table level). The start is the
+    smallest over the joints of sqrt(acceleration bound), cbrt(c / m3), c / b and V.
+    Decelerating motion: B with q'+ / q'- swapped (``Chunks.cB``). (``admit_from`` on
+    ``admit_consts``.)"""
+    shp = jnp.broadcast_shapes(B.shape[:-2], V.shape, A.shape, J.shape)
+    C = admit_consts(jnp.broadcast_to(B, shp + B.shape[-2:]))
+    return admit_from(C, V, A, J, amax, jmax, newton)
 
 
 def _umax(cells: tuple, grid: Array, A: Array, J: Array, k: Array, amax: Array,
           jmax: Array) -> Array:
-    """Per cell of each chunk (..., M, T, Mj): the highest speed (<= its cap) at which the
-    cell admits the trial limits A, J (..., M, T) (``admit_speed``; at least the trial
-    level's speed grid[k], where every cell of the chunk admits them by construction;
-    BIG for offsets outside the chunk). cells: per chunk size m + 1 the bounds and caps
-    of its cells (``chunk_cells``). Independent of the speeds, so the passes compute it
-    before their scans."""
+    """Per cell of each chunk (M, T, Mj, P) (cells last): the highest speed (<= its cap)
+    at which the cell admits the trial limits A, J (P, M, T) (``admit_from``; at least
+    the trial level's speed grid[k], where every cell of the chunk admits them by
+    construction; BIG for offsets outside the chunk). cells: per chunk size m + 1 the
+    ``cell_consts`` of its cells ((d, m + 1, P), (m + 1, P); ``chunk_cells``).
+    Independent of the speeds, so the passes compute it before their scans. (P last:
+    XLA computes a fusion in the order of its output, and the arithmetic here is
+    elementwise on contiguous rows only with P the minor axis.)"""
     M = len(cells)
     out = []
-    for m, (cB, cV) in enumerate(cells):  # chunk of m + 1 cells: its cells j <= m
-        a, j_ = A[..., m, :, None], J[..., m, :, None]  # (..., T, 1)
-        u = admit_speed(cB[..., None, :, :, :], cV[..., None, :], a, j_, amax, jmax)
-        u = jnp.minimum(jnp.maximum(u, grid[k[..., m, :, None]]), cV[..., None, :])
-        out.append(jnp.concatenate(
-            [u, jnp.full(u.shape[:-1] + (M - m - 1,), BIG, u.dtype)], axis=-1))
-    return jnp.stack(out, axis=-3)  # (..., M, T, Mj)
+    for m, (C, cV) in enumerate(cells):  # chunk of m + 1 cells: its cells j <= m
+        a, j_, g = (x[:, m].T[:, None, :] for x in (A, J, grid[k]))  # (T, 1, P)
+        u = jnp.minimum(jnp.maximum(admit_from(C, cV, a, j_, amax, jmax), g), cV)
+        out.append(jnp.concatenate(  # (T, Mj, P)
+            [u, jnp.full((u.shape[0], M - m - 1, u.shape[-1]), BIG, u.dtype)], axis=1))
+    return jnp.stack(out)  # (M, T, Mj, P)
 
 
-def _admits_u(umax: Array, x: Array, v0: Array, v1: Array, A: Array, J: Array,
-              tri: bool = True) -> Array:
-    """The S-curves v0 -> v1 (..., M, T) with limits A, J keep every cell's own limits:
-    each cell j is left (x (..., M, Mj): distance from the slow end to its far side)
-    before the speed passes umax (..., M, T, Mj) (``_umax``). tri (static): only the
-    cells j <= m of the chunk of m + 1 cells are evaluated (static slices: less work on
-    large batches); else all Mj in one piece (fewer ops: the pass scans' steps; the
-    cells j > m have umax = BIG and pass either way, so both give the same result)."""
-    if not tri:
-        v0_, v1_, A_, J_ = (y[..., None] for y in (v0, v1, A, J))
-        pos = scurve_pos(v0_, v1_, A_, J_, jnp.minimum(umax, v1_))
-        return jnp.all((umax >= v1_) | (pos >= x[..., None, :] * (1 + 1e-12)), axis=-1)
-    out = []
-    for m in range(umax.shape[-1]):
-        u = umax[..., m, :, :m + 1]  # (..., T, m + 1)
-        v0_, v1_, A_, J_ = (y[..., m, :, None] for y in (v0, v1, A, J))
-        pos = scurve_pos(v0_, v1_, A_, J_, jnp.minimum(u, v1_))
-        out.append(jnp.all((u >= v1_) | (pos >= x[..., m, None, :m + 1] * (1 + 1e-12)),
-                           axis=-1))
-    return jnp.stack(out, axis=-2)
+def _admits_u(umax: Array, x: Array, v0: Array, v1: Array, A: Array, J: Array) -> Array:
+    """The S-curves v0 -> v1 (M, T) with limits A, J keep every cell's own limits: each
+    cell j is left (x (M, Mj): distance from the slow end to its far side) before the
+    speed passes umax (M, T, Mj) (``_umax`` at one cell; the cells j > m of the chunk
+    of m + 1 cells have umax = BIG and pass)."""
+    v0_, v1_, A_, J_ = (y[..., None] for y in (v0, v1, A, J))
+    pos = scurve_pos(v0_, v1_, A_, J_, jnp.minimum(umax, v1_))
+    return jnp.all((umax >= v1_) | (pos >= x[..., None, :] * (1 + 1e-12)), axis=-1)
 
 
 def admits(cells: tuple, x: Array, grid: Array, v0: Array, v1: Array, A: Array,
            J: Array, k: Array, amax: Array, jmax: Array) -> Array:
-    """The S-curves v0 -> v1 (..., M, T) with trial limits A, J at levels k keep every
-    cell's own limits (``_umax`` of cells, ``_admits_u`` with x)."""
-    return _admits_u(_umax(cells, grid, A, J, k, amax, jmax), x, v0, v1, A, J)
+    """The S-curves v0 -> v1 (P, M, T) with trial limits A, J at levels k keep every
+    cell's own limits (``_umax`` of cells, the test of ``_admits_u`` with x (P, M, Mj));
+    only the cells j <= m of the chunk of m + 1 cells are evaluated, on (T, m + 1, P)."""
+    um = _umax(cells, grid, A, J, k, amax, jmax)  # (M, T, Mj, P)
+    out = []
+    for m in range(um.shape[0]):
+        u = um[m, :, :m + 1]  # (T, m + 1, P)
+        v0_, v1_, A_, J_ = (y[:, m].T[:, None, :] for y in (v0, v1, A, J))  # (T, 1, P)
+        pos = scurve_pos(v0_, v1_, A_, J_, jnp.minimum(u, v1_))
+        xm = x[:, m, :m + 1].T  # (m + 1, P)
+        out.append(jnp.all((u >= v1_) | (pos >= xm * (1 + 1e-12)), axis=1))  # (T, P)
+    return jnp.transpose(jnp.stack(out), (2, 0, 1))  # (P, M, T)
 
 
 def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
@@ -229,7 +290,7 @@ def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
         # trials and admitted speeds depend on the caps only: computed for all cells
         # before the scan, which keeps only the speed-dependent part
         A, J, k = trials(ch.A, ch.J, grid, jnp.minimum(cap[:, None], ch.Vm))  # (P, M, T)
-        um = _umax(chunk_cells(ch), grid, A, J, k, ch.amax, ch.jmax)  # (P, M, T, Mj)
+        um = _umax(chunk_cells(ch), grid, A, J, k, ch.amax, ch.jmax)  # (M, T, Mj, P)
 
         # one reach call per step for the chunks (M, T) and the pass step (L,), its
         # speed-independent parts computed here (fewer ops per scan step: single-path
@@ -243,19 +304,20 @@ def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
         rc = reach_consts(d_all, A_all, J_all)
 
         def step(hist, xs):  # hist[m]: speed at the far node of the chunk of m+1 cells
-            Vm, ok, x, A, J, gk, um, ci, ui, da, Aa, Ja, rc = xs
+            Vm, ok, x, A, J, gk, i, ci, ui, da, Aa, Ja, rc = xs
             hs = jnp.broadcast_to(hist[:, None], A.shape)
             r = reach(jnp.concatenate([hs.reshape(-1), jnp.full((L,), hist[0])]), da, Aa,
                       Ja, rc)
             v = jnp.minimum(r[:n].reshape(A.shape), Vm[:, None]) * (1 - 1e-9)
-            good = _admits_u(um, x, hs, v, A, J, tri=False)
+            good = _admits_u(jax.lax.dynamic_index_in_dim(um, i, 3, False), x, hs, v, A, J)
             v = jnp.where(good, v, jnp.minimum(v, gk))
             bi = jnp.max(jnp.minimum(ui, r[n:]))  # pass_step(hist[0], .., BIG)
             wn = jnp.minimum(ci, jnp.maximum(bi, jnp.max(jnp.where(ok[:, None], v, 0.0))))
             return jnp.concatenate([wn[None], hist[:-1]]), wn
 
         h0 = jnp.zeros((M,), h.dtype).at[0].set(start)
-        xs = (ch.Vm, ch.ok, ch.x, A, J, grid[k], um, cap, top, d_all, A_all, J_all, rc)
+        xs = (ch.Vm, ch.ok, ch.x, A, J, grid[k], jnp.arange(A.shape[0]), cap, top, d_all,
+              A_all, J_all, rc)
         return jax.lax.scan(step, h0, xs, reverse=reverse, unroll=UNROLL)[1]
 
     ws = jnp.minimum(w0, ncap[0])

@@ -166,6 +166,45 @@ def test_admit_speed_is_rigorous_and_tight():
             assert not np.all(capped)
 
 
+def test_cbrt_up_and_cell_layout_of_the_admission():
+    """cbrt_up (the start bound of admit_speed) is cbrt to ~1e-6 from 1e-12 to 1e18 in
+    float64 (1.01e-6) and 1e-4 in float32; _umax on cell_consts (cells last) gives admit_speed of
+    each cell of each chunk."""
+    import jax
+    import jax.numpy as jnp
+    from jaxdex.kernels import msrs_passes as KP
+
+    with jax.enable_x64(True):
+        z = np.logspace(-12, 18, 5001)
+        for dt, tol in ((jnp.float64, 1.01e-6), (jnp.float32, 1e-4)):
+            y = np.asarray(KP.cbrt_up(jnp.asarray(z, dt)), np.float64)
+            np.testing.assert_allclose(y, np.cbrt(np.asarray(z, dt).astype(np.float64)),
+                                       rtol=tol)
+        pl = cubic_spline(random_spline(5, n=5))
+        lims = tuple(jnp.asarray(x) for x in (V6, A6, J6))
+        _, B = K.derivative_bounds(jnp.asarray(pl.breaks), jnp.asarray(pl.coefs))
+        P, M, T = B.shape[0], 3, 2
+        rng = np.random.default_rng(0)
+        cB = jnp.stack([B[(np.arange(P) + j) % P] for j in range(M)], axis=1)  # (P, M, 5, d)
+        cV = K.speed_cap(cB, *lims)
+        A = jnp.asarray(rng.uniform(0.1, 3.0, (P, M, T)))
+        J = jnp.asarray(rng.uniform(1.0, 20.0, (P, M, T)))
+        k = jnp.zeros((P, M, T), int)
+        grid = jnp.asarray([1e-6])
+        C, V = KP.cell_consts(cB, cV)
+        cells = tuple((tuple(x[:, :m + 1] for x in C), V[:m + 1]) for m in range(M))
+        um = np.asarray(KP._umax(cells, grid, A, J, k, lims[1], lims[2]))  # (M, T, Mj, P)
+        ref = np.asarray(KP.admit_speed(cB[:, None, None], cV[:, None, None], A[..., None],
+                                        J[..., None], lims[1], lims[2]))  # (P, M, T, Mj)
+        ref = np.minimum(np.maximum(ref, 1e-6), np.asarray(cV)[:, None, None])
+        tri = np.arange(M)[None, None, :, None] <= np.arange(M)[:, None, None, None]
+        np.testing.assert_allclose(np.where(tri, um, 0.0),
+                                   np.where(tri, np.transpose(ref, (1, 2, 3, 0)), 0.0),
+                                   rtol=1e-14)
+        assert np.all(um[~np.broadcast_to(tri, um.shape)] == K.BIG)
+        assert np.any(ref < np.asarray(cV)[:, None, None] * (1 - 1e-9))  # not all capped
+
+
 # ------------------------------------------------------------ limits and geometry
 
 
