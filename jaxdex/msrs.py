@@ -31,7 +31,6 @@ late (no spline boundary left on the unchanged part of the path).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache, cached_property, partial
@@ -95,59 +94,65 @@ class Trajectory:
     def max_ratio(self) -> float:
         """Largest joint |qd|/vmax, |qdd|/amax, |qddd|/jmax over 8 samples in every
         constant-jerk piece (ends approached from inside); computed on first use."""
-        dur = np.diff(np.concatenate([self.t0, [self.duration]]))
         frac = np.linspace(0.0, 1.0, 8)
         i = np.repeat(np.arange(len(self.t0)), 8)
-        x = (dur[:, None] * frac).ravel()
-        v0, a0, j = self.v0[i], self.a0[i], self.jerk[i]
-        lam = self.lam0[i] + v0 * x + a0 * x**2 / 2 + j * x**3 / 6
-        ld = (v0 + a0 * x + j * x**2 / 2)[:, None]
-        ldd = (a0 + j * x)[:, None]
-        lddd = j[:, None]
-        # each sample on its own path cell: a piece of an improved plan may cross inner
-        # nodes (the cell of the piece's midpoint for all its samples extrapolated that
-        # cell: 1.23 on benchmark path 35, 1.00 at 1 kHz), but never a stop, so a sample
-        # that rounding puts beyond a stop stays on the midpoint's cell
-        br, last = self.path.breaks, self.path.pieces - 1
-        xm = dur / 2
-        mid = self.lam0 + self.v0 * xm + self.a0 * xm**2 / 2 + self.jerk * xm**3 / 6
-        cm = np.clip(np.searchsorted(br, mid, side="right") - 1, 0, last)[i]
+        x = (self._durations[:, None] * frac).ravel()
         # the end samples are limits from inside the piece: a piece that ends on a node
         # (to rounding) is evaluated on the cell before it, one that starts there on the
         # cell after it (the next cell's q''' with this piece's jerk read 1.98 on a
         # blended polyline whose 1 kHz samples stay at 1.00)
-        tol = 1e-12 * max(1.0, float(br[-1]))
+        tol = 1e-12 * max(1.0, self.path.length)
         side = np.tile(np.where(frac == 1.0, -tol, np.where(frac == 0.0, tol, 0.0)),
                        len(self.t0))
-        cell = np.clip(np.searchsorted(br, lam + side, side="right") - 1, 0, last)
-        nstop = np.cumsum(self.path.stops)  # stops among breaks 0..k
-        cross = nstop[np.maximum(cell, cm)] - nstop[np.minimum(cell, cm)] > 0
-        cell = np.where(cross, cm, cell)
-        xs = lam - br[cell]
-        c = self.path.coefs[cell]
-        q1, q2, q3 = (sum(math.perm(m, k) * c[:, m] * (xs ** (m - k))[:, None]
-                          for m in range(k, c.shape[1])) for k in (1, 2, 3))
-        r = max((np.abs(q1 * ld) / self.vmax).max(),
-                (np.abs(q2 * ld**2 + q1 * ldd) / self.amax).max(),
-                (np.abs(q3 * ld**3 + 3 * q2 * ld * ldd + q1 * lddd) / self.jmax).max())
-        return float(r)
+        _, qd, qdd, qddd = self._joints(i, x, side)
+        return float(max((np.abs(qd) / self.vmax).max(), (np.abs(qdd) / self.amax).max(),
+                         (np.abs(qddd) / self.jmax).max()))
 
-    def lam(self, t: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """lambda, lambda_dot, lambda_ddot, lambda_dddot at times t (S,)."""
-        t = np.clip(np.asarray(t, dtype=np.float64), 0.0, self.duration)
-        i = np.clip(np.searchsorted(self.t0, t, side="right") - 1, 0, len(self.t0) - 1)
-        x = t - self.t0[i]
+    @cached_property
+    def _durations(self) -> np.ndarray:
+        return np.diff(np.concatenate([self.t0, [self.duration]]))
+
+    def _state(self, i: np.ndarray, x: np.ndarray):
+        """lambda (clipped to the path) and its 3 derivatives at x (S,) into pieces i (S,)."""
         j, a, v = self.jerk[i], self.a0[i], self.v0[i]
         lam = self.lam0[i] + v * x + a * x**2 / 2 + j * x**3 / 6
         return np.clip(lam, 0.0, self.path.length), v + a * x + j * x**2 / 2, a + j * x, j
 
-    def sample(self, t: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Joint q, qd, qdd, qddd (S, d) at times t (S,) (clipped to [0, duration])."""
-        lam, ld, ldd, lddd = self.lam(t)
-        q, q1, q2, q3 = (evaluate(self.path, lam, k) for k in range(4))
+    def _joints(self, i: np.ndarray, x: np.ndarray, side: Any = 0.0):
+        """Joint q, qd, qdd, qddd (S, d) at x (S,) into pieces i (S,). Each sample is
+        evaluated on the path cell of its lambda (+ side), but never on one across a stop
+        from the cell of its piece's midpoint: a piece may cross inner nodes (improved
+        plans; the midpoint's cell for all samples extrapolated that cell: 1.23 on
+        benchmark path 35, 1.00 at 1 kHz), never a stop, and a sample that rounding puts
+        on a stop belongs to its piece's side (1 kHz samples 7 us before a corner of a
+        stopping polyline read 2.58x the jerk limit with the next segment's direction)."""
+        lam, ld, ldd, lddd = self._state(i, x)
+        br, last = self.path.breaks, self.path.pieces - 1
+        xm = self._durations / 2
+        mid = self.lam0 + self.v0 * xm + self.a0 * xm**2 / 2 + self.jerk * xm**3 / 6
+        cm = np.clip(np.searchsorted(br, mid, side="right") - 1, 0, last)[i]
+        cell = np.clip(np.searchsorted(br, lam + side, side="right") - 1, 0, last)
+        nstop = np.cumsum(self.path.stops)  # stops among breaks 0..k
+        cross = nstop[np.maximum(cell, cm)] - nstop[np.minimum(cell, cm)] > 0
+        cell = np.where(cross, cm, cell)
+        q, q1, q2, q3 = (evaluate(self.path, lam, k, cell) for k in range(4))
         ld, ldd, lddd = ld[:, None], ldd[:, None], lddd[:, None]
         return (q, q1 * ld, q2 * ld**2 + q1 * ldd,
                 q3 * ld**3 + 3 * q2 * ld * ldd + q1 * lddd)
+
+    def _piece(self, t: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Piece index and time into it (S,) of times t (clipped to [0, duration])."""
+        t = np.clip(np.asarray(t, dtype=np.float64), 0.0, self.duration)
+        i = np.clip(np.searchsorted(self.t0, t, side="right") - 1, 0, len(self.t0) - 1)
+        return i, t - self.t0[i]
+
+    def lam(self, t: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """lambda, lambda_dot, lambda_ddot, lambda_dddot at times t (S,)."""
+        return self._state(*self._piece(t))
+
+    def sample(self, t: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Joint q, qd, qdd, qddd (S, d) at times t (S,) (clipped to [0, duration])."""
+        return self._joints(*self._piece(t))
 
     def replan(self, points: Any, t_s: float) -> Trajectory:
         """New trajectory through new corner points, switching at or after t_s."""

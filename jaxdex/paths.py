@@ -235,10 +235,13 @@ def cubic_spline(points: np.ndarray, knots: np.ndarray | None = None, *, sub: in
     return PPath(breaks, coefs, stops, "spline", p, x.copy(), 0.0, sub)
 
 
-def evaluate(path: PPath, lam: Any, der: int = 0) -> np.ndarray:
-    """Derivative ``der`` (0..3) of q at lambda (...,) -> (..., d), numpy."""
+def evaluate(path: PPath, lam: Any, der: int = 0, cell: Any = None) -> np.ndarray:
+    """Derivative ``der`` (0..3) of q at lambda (...,) -> (..., d), numpy; cell (...,)
+    int: the pieces to evaluate (their polynomials extended beyond them), default the
+    piece that holds each lambda."""
     lam = np.asarray(lam, dtype=np.float64)
-    i = np.clip(np.searchsorted(path.breaks, lam, side="right") - 1, 0, path.pieces - 1)
+    i = (np.clip(np.searchsorted(path.breaks, lam, side="right") - 1, 0, path.pieces - 1)
+         if cell is None else np.asarray(cell))
     x = lam - path.breaks[i]
     c = path.coefs[i]  # (..., 6, d)
     out = np.zeros(lam.shape + (path.dof,))

@@ -90,6 +90,12 @@ def test_stopping_polyline_is_sum_of_segment_optima():
         assert len(t) == len(p) - 1
         lam, ld, ldd, _ = traj.lam(np.array(t))
         np.testing.assert_allclose(ld, 0.0, atol=1e-9)
+        # samples just before a corner, whose lambda rounds onto the stop, stay on their
+        # segment (on the next one they read ~2x the jerk limit before 2026-12-21)
+        ts = np.array([c - dt for c in t[:-1] for dt in (1e-5, 1e-6, 1e-7, 1e-8)])
+        _, qd, qdd, qddd = traj.sample(ts)
+        assert max((np.abs(qd) / V3).max(), (np.abs(qdd) / A3).max(),
+                   (np.abs(qddd) / J3).max()) <= 1.0 + 1e-9
 
 
 def test_speed_limits_hold_pointwise_on_cells():
@@ -173,11 +179,12 @@ def test_cbrt_up_and_cell_layout_of_the_admission():
     import jax
     import jax.numpy as jnp
     from jaxdex.kernels import msrs_passes as KP
+    from jaxdex.kernels import msrs_scurve as KS
 
     with jax.enable_x64(True):
         z = np.logspace(-12, 18, 5001)
         for dt, tol in ((jnp.float64, 1.01e-6), (jnp.float32, 1e-4)):
-            y = np.asarray(KP.cbrt_up(jnp.asarray(z, dt)), np.float64)
+            y = np.asarray(KS.cbrt_up(jnp.asarray(z, dt)), np.float64)
             np.testing.assert_allclose(y, np.cbrt(np.asarray(z, dt).astype(np.float64)),
                                        rtol=tol)
         pl = cubic_spline(random_spline(5, n=5))
