@@ -70,7 +70,7 @@ Method (branch-free, fixed iteration counts, vmappable over paths of equal P):
 
 Files: msrs_profile (steps 1-2, speed tables), msrs_scurve (1-D S-curve closed forms),
 msrs_passes (node speed passes, chunk tables and checks), msrs_merge (chunk merge, greedy
-rounds), msrs_law (peaks, time law, sampling); this module assembles the plans.
+rounds), msrs_law (peaks, time law, sampled check); this module assembles the plans.
 
 Padding: paths of different sizes are batched by appending zero-length cells (breaks
 repeated at the end, constant coefficients, stop flags True); they add empty splines.
@@ -92,8 +92,6 @@ from jaxdex.kernels.msrs_law import (  # noqa: F401  (re-exported)
     Spl,
     TimeLaw,
     best_peak,
-    law_state,
-    sample,
     spl_of,
     time_law,
     verify_ratio,

@@ -1,5 +1,6 @@
 """MSRS time law: the spline of each cell (peak search), the constant-jerk pieces of
-lambda(t), sampling and the sampled limit check."""
+lambda(t) and the sampled limit check (trajectories are sampled on the host:
+jaxdex.msrs.Trajectory.sample)."""
 
 from __future__ import annotations
 
@@ -185,28 +186,6 @@ def time_law(plan: Spl) -> TimeLaw:
     jerk = jnp.where(dur > 0, jerk, 0.0)
     return TimeLaw(t0, flat(lam0), flat(v0), flat(a0), jerk.reshape(-1), jnp.sum(d),
                    node_t, plan.lam, w, pk.peak, h > 0)
-
-
-def law_state(law: TimeLaw, t: Array) -> tuple[Array, Array, Array, Array]:
-    """lambda, lambda_dot, lambda_ddot, lambda_dddot at times t (S,)."""
-    t = jnp.clip(t, 0.0, law.duration)
-    i = jnp.clip(jnp.searchsorted(law.t0, t, side="right") - 1, 0, law.t0.shape[0] - 1)
-    x = t - law.t0[i]
-    j, a, v = law.jerk[i], law.a0[i], law.v0[i]
-    lam = law.lam0[i] + v * x + a * x**2 / 2 + j * x**3 / 6
-    return lam, v + a * x + j * x**2 / 2, a + j * x, j
-
-
-def sample(law: TimeLaw, breaks: Array, coefs: Array, t: Array):
-    """Joint q, qd, qdd, qddd (S, d) at times t (S,) and lambda (S,)."""
-    lam, ld, ldd, lddd = law_state(law, t)
-    lam = jnp.clip(lam, breaks[0], breaks[-1])
-    q, q1, q2, q3 = eval_path(breaks, coefs, lam)
-    ld_, ldd_, lddd_ = ld[:, None], ldd[:, None], lddd[:, None]
-    qd = q1 * ld_
-    qdd = q2 * ld_**2 + q1 * ldd_
-    qddd = q3 * ld_**3 + 3 * q2 * ld_ * ldd_ + q1 * lddd_
-    return q, qd, qdd, qddd, lam
 
 
 def verify_ratio(law: TimeLaw, breaks: Array, coefs: Array, vmax: Array, amax: Array,
