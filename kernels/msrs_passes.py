@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 from jaxdex.kernels.msrs_profile import BIG, TINY, UNROLL, CellLimits, Limits, level
-from jaxdex.kernels.msrs_scurve import reach, reach_consts, scurve_pos
+from jaxdex.kernels.msrs_scurve import cbrt_up, reach, reach_consts, scurve_pos
 
 LEVELS = (1.0, 0.95, 0.9, 0.85, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1)
 
@@ -154,18 +154,6 @@ def admit_consts(B: Array) -> tuple:
     return p1, n1, rec(p2), rec(n2), m1, m2, m3, rec(m3), rec(m2)
 
 
-def cbrt_up(z: Array) -> Array:
-    """cbrt(z) for z > 0 to ~1e-6 (from above in exact arithmetic): an exponent-bit
-    estimate and two Newton steps, elementwise arithmetic only (jnp.cbrt is a scalar
-    library call on XLA CPU, ~25x the cost of a multiply-add here)."""
-    it, c = (jnp.int64, 0x2A9F7893782DA1CE) if z.dtype == jnp.float64 else (jnp.int32,
-                                                                         0x2A5137A0)
-    y = jax.lax.bitcast_convert_type(jax.lax.bitcast_convert_type(z, it) // 3 + c, z.dtype)
-    for _ in range(2):
-        y = y - (y * y * y - z) / (3.0 * y * y)
-    return y
-
-
 def admit_from(C: tuple, V: Array, A: Array, J: Array, amax: Array, jmax: Array,
                newton: int = NEWTON) -> Array:
     """``admit_speed`` of cells given by their ``admit_consts`` C (each (d, ...)), per
@@ -307,7 +295,7 @@ def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
             Vm, ok, x, A, J, gk, i, ci, ui, da, Aa, Ja, rc = xs
             hs = jnp.broadcast_to(hist[:, None], A.shape)
             r = reach(jnp.concatenate([hs.reshape(-1), jnp.full((L,), hist[0])]), da, Aa,
-                      Ja, rc)
+                      Ja, rc, cbrt_up)
             v = jnp.minimum(r[:n].reshape(A.shape), Vm[:, None]) * (1 - 1e-9)
             good = _admits_u(jax.lax.dynamic_index_in_dim(um, i, 3, False), x, hs, v, A, J)
             v = jnp.where(good, v, jnp.minimum(v, gk))

@@ -3,6 +3,7 @@ time, distance, reach within a distance, position at which a speed is passed."""
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 from jaxdex.kernels.msrs_profile import TINY
@@ -19,6 +20,18 @@ def scurve_dist(v1: Array, v2: Array, A: Array, J: Array) -> Array:
     return 0.5 * (v1 + v2) * scurve_time(jnp.abs(v2 - v1), A, J)
 
 
+def cbrt_up(z: Array) -> Array:
+    """cbrt(z) for z > 0 to ~1e-6 (from above in exact arithmetic): an exponent-bit
+    estimate and two Newton steps, elementwise arithmetic only (jnp.cbrt is a scalar
+    library call on XLA CPU, ~25x the cost of a multiply-add here)."""
+    it, c = (jnp.int64, 0x2A9F7893782DA1CE) if z.dtype == jnp.float64 else (jnp.int32,
+                                                                         0x2A5137A0)
+    y = jax.lax.bitcast_convert_type(jax.lax.bitcast_convert_type(z, it) // 3 + c, z.dtype)
+    for _ in range(2):
+        y = y - (y * y * y - z) / (3.0 * y * y)
+    return y
+
+
 def reach_consts(d: Array, A: Array, J: Array) -> tuple[Array, ...]:
     """The parts of ``reach`` that do not depend on the start speed w (a pass scan
     computes them for all its steps before the scan)."""
@@ -26,9 +39,12 @@ def reach_consts(d: Array, A: Array, J: Array) -> tuple[Array, ...]:
     return A * A / J, A * A, 2.0 * d * A * J, 8.0 * d * A * J * J, q, 0.25 * q * q, jnp.cbrt(q)
 
 
-def reach(w: Array, d: Array, A: Array, J: Array, consts: tuple | None = None) -> Array:
+def reach(w: Array, d: Array, A: Array, J: Array, consts: tuple | None = None,
+          cbrt=jnp.cbrt) -> Array:
     """Highest speed reachable from w (zero acceleration) within distance d >= 0;
-    consts: ``reach_consts(d, A, J)`` if computed beforehand."""
+    consts: ``reach_consts(d, A, J)`` if computed beforehand; cbrt: the cube root of
+    the start of the Newton steps of the short case (``cbrt_up``: the same result to
+    rounding after the three steps, without a scalar library call)."""
     aaj, aa, daj2, daj8, q, qq, cq = reach_consts(d, A, J) if consts is None else consts
     dstar = (2.0 * w + aaj) * A / J
     b = 2.0 * w * J + aa
@@ -38,7 +54,7 @@ def reach(w: Array, d: Array, A: Array, J: Array, consts: tuple | None = None) -
     # short case: J s^3 + 2 w s - d = 0, dv = J s^2
     p = 2.0 * w / J
     r = jnp.sqrt(qq + (p / 3.0) ** 3)
-    u = jnp.maximum(jnp.cbrt(0.5 * q + r), 1e-300)
+    u = jnp.maximum(cbrt(0.5 * q + r), 1e-300)
     s = jnp.maximum(u - p / (3.0 * u), 0.0)
     s = jnp.minimum(s, cq)
     for _ in range(3):
