@@ -127,9 +127,10 @@ def max_ratio(traj, dt=1e-3):
 def ab(rev: str, out: Path, reps: int = 40) -> int:
     """Kernel (plan_law, jitted) of git revision rev vs the working tree, same process and
     inputs, calls interleaved: wall and CPU medians, durations; 20-point path and a
-    batch of 200 paths. The kernel files of rev (kernels/msrs.py and, after the split of
-    2026-12-20, kernels/msrs_*.py) are loaded as a package of their own, so rev's
-    helpers are used, not the working tree's."""
+    batch of 200 paths; then the improved-vs-original gain of each on the 50 benchmark
+    paths (seeds 0-49, one batched call; max duration difference). The kernel files of
+    rev (kernels/msrs.py and, after the split of 2026-12-20, kernels/msrs_*.py) are loaded
+    as a package of their own, so rev's helpers are used, not the working tree's."""
     import importlib
     import os
     import subprocess
@@ -198,8 +199,26 @@ def ab(rev: str, out: Path, reps: int = 40) -> int:
                 lines.append(f"| {case} | {mode} r{r_new} | {med[0]:.3f} | {med[1]:.3f} | "
                              f"{med[2]:.3f} | {med[3]:.3f} | {durs[0]:.4f} | {durs[1]:.4f} |")
                 print(lines[-1], flush=True)
+        # improved vs original on the benchmark's 50 paths (seeds 0-49), batched kernel
+        gp = [cubic_spline(gen_path(s)) for s in range(50)]
+        g50 = msrs.pad_paths(gp, msrs.bucket(max(p.pieces for p in gp)), d)
+        lb = [np.broadcast_to(x, (50, d)) for x in lims]
+        gains, durs = [], []
+        for mod in (old, K):
+            prm = mod.MSRSParams(*(np.asarray(x) for x in mod.default_params()))
+            law, info = jax.jit(jax.vmap(lambda b, c, s, v, a, j, mod=mod, prm=prm: mod.plan_law(
+                b, c, s, v, a, j, prm, mode="improved")))(*g50, *lb)
+            durs.append(np.asarray(law.duration))
+            gains.append(100 * (1 - durs[-1] / np.asarray(info.time_original)))
+    lines += ["", "| 50 benchmark paths, improved vs original | rev | new |", "|---|---|---|",
+              f"| mean gain % | {gains[0].mean():.4f} | {gains[1].mean():.4f} |",
+              f"| min gain % | {gains[0].min():.4f} | {gains[1].min():.4f} |",
+              f"| max gain % | {gains[0].max():.4f} | {gains[1].max():.4f} |",
+              f"| max abs. duration difference, s | 0 | {np.abs(durs[1] - durs[0]).max():.3g} |"]
+    print("\n".join(lines[-6:]), flush=True)
     lines += ["", f"- load average at the end: {os.getloadavg()[0]:.1f}; rN = rounds=N for "
-              "both (0: the default of plan()); durations are sums over the batch"]
+              "both (0: the default of plan()); durations are sums over the batch; gains: "
+              "the kernel's improved duration vs its original plan's time (PlanInfo)"]
     out.mkdir(parents=True, exist_ok=True)
     (out / "msrs.ab.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out / 'msrs.ab.md'}")
