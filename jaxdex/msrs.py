@@ -195,7 +195,8 @@ def bucket(n: int, least: int = 32, step: int = 16) -> int:
 def joint_bucket(d: int) -> int:
     """Padded joint count: d rounded up to even, at least 6 (extra joints have zero path
     derivatives and unit limits). Until 2026-12-21 the next power of two >= 8: a 6-joint
-    robot then paid ~10 % more kernel time for 2 empty joints."""
+    robot then paid for 2 empty joints (1000-path batch, original mode, 2 devices:
+    157 ms with 8 joints, 106 ms with 6)."""
     return max(6, int(d) + int(d) % 2)
 
 
