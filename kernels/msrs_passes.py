@@ -238,8 +238,15 @@ def _admits_u(umax: Array, x: Array, v0: Array, v1: Array, A: Array, J: Array) -
     speed passes umax (M, T, Mj) (``_umax`` at one cell; the cells j > m of the chunk
     of m + 1 cells have umax = BIG and pass)."""
     v0_, v1_, A_, J_ = (y[..., None] for y in (v0, v1, A, J))
-    pos = scurve_pos(v0_, v1_, A_, J_, jnp.minimum(umax, v1_))
-    return jnp.all((umax >= v1_) | (pos >= x[..., None, :] * (1 + 1e-12)), axis=-1)
+    return jnp.all(_left_before(umax, x[..., None, :], v0_, v1_, A_, J_), axis=-1)
+
+
+def _left_before(u: Array, x: Array, v0: Array, v1: Array, A: Array, J: Array) -> Array:
+    """Elementwise (broadcast): the S-curve v0 -> v1 with limits A, J has left a cell
+    (its far side at distance x from the slow end) before its speed passes u, the
+    highest speed the cell admits (or never passes it)."""
+    pos = scurve_pos(v0, v1, A, J, jnp.minimum(u, v1))
+    return (u >= v1) | (pos >= x * (1 + 1e-12))
 
 
 def admits(cells: tuple, x: Array, grid: Array, v0: Array, v1: Array, A: Array,
@@ -252,9 +259,8 @@ def admits(cells: tuple, x: Array, grid: Array, v0: Array, v1: Array, A: Array,
     for m in range(um.shape[0]):
         u = um[m, :, :m + 1]  # (T, m + 1, P)
         v0_, v1_, A_, J_ = (y[:, m].T[:, None, :] for y in (v0, v1, A, J))  # (T, 1, P)
-        pos = scurve_pos(v0_, v1_, A_, J_, jnp.minimum(u, v1_))
         xm = x[:, m, :m + 1].T  # (m + 1, P)
-        out.append(jnp.all((u >= v1_) | (pos >= xm * (1 + 1e-12)), axis=1))  # (T, P)
+        out.append(jnp.all(_left_before(u, xm, v0_, v1_, A_, J_), axis=1))  # (T, P)
     return jnp.transpose(jnp.stack(out), (2, 0, 1))  # (P, M, T)
 
 
