@@ -112,6 +112,22 @@ class Trajectory:
     def _durations(self) -> np.ndarray:
         return np.diff(np.concatenate([self.t0, [self.duration]]))
 
+    @cached_property
+    def _mid_cells(self) -> np.ndarray:
+        """Path cell of each piece's midpoint (N,)."""
+        n = len(self.t0)
+        return self._cell(self._state(np.arange(n), self._durations / 2)[0])
+
+    @cached_property
+    def _stop_counts(self) -> np.ndarray:
+        """Stops among breaks 0..k (P+1,)."""
+        return np.cumsum(self.path.stops)
+
+    def _cell(self, lam: np.ndarray) -> np.ndarray:
+        """Path cell holding each lambda (S,)."""
+        return np.clip(np.searchsorted(self.path.breaks, lam, side="right") - 1, 0,
+                       self.path.pieces - 1)
+
     def _state(self, i: np.ndarray, x: np.ndarray):
         """lambda (clipped to the path) and its 3 derivatives at x (S,) into pieces i (S,)."""
         j, a, v = self.jerk[i], self.a0[i], self.v0[i]
@@ -127,12 +143,8 @@ class Trajectory:
         on a stop belongs to its piece's side (1 kHz samples 7 us before a corner of a
         stopping polyline read 2.58x the jerk limit with the next segment's direction)."""
         lam, ld, ldd, lddd = self._state(i, x)
-        br, last = self.path.breaks, self.path.pieces - 1
-        xm = self._durations / 2
-        mid = self.lam0 + self.v0 * xm + self.a0 * xm**2 / 2 + self.jerk * xm**3 / 6
-        cm = np.clip(np.searchsorted(br, mid, side="right") - 1, 0, last)[i]
-        cell = np.clip(np.searchsorted(br, lam + side, side="right") - 1, 0, last)
-        nstop = np.cumsum(self.path.stops)  # stops among breaks 0..k
+        cm, nstop = self._mid_cells[i], self._stop_counts
+        cell = self._cell(lam + side)
         cross = nstop[np.maximum(cell, cm)] - nstop[np.minimum(cell, cm)] > 0
         cell = np.where(cross, cm, cell)
         q, q1, q2, q3 = (evaluate(self.path, lam, k, cell) for k in range(4))
