@@ -117,8 +117,9 @@ def thread_split(before: dict, after: dict, calls: int) -> list[float]:
     return sorted((1e3 * x / calls for x in d if x > 0), reverse=True)
 
 
-def max_ratio(traj, dt=1e-3):
-    t = np.arange(0.0, traj.duration, dt)
+def max_ratio(traj, dt=1e-3, t0=0.0):
+    """Largest joint-limit ratio of the samples of traj every dt from t0 on."""
+    t = np.arange(t0, traj.duration, dt)
     _, qd, qdd, qddd = traj.sample(t)
     return max((np.abs(qd) / traj.vmax).max(), (np.abs(qdd) / traj.amax).max(),
                (np.abs(qddd) / traj.jmax).max())

@@ -30,6 +30,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
 def gen_case(rng: np.random.Generator) -> tuple[str, dict, tuple, float]:
@@ -49,14 +50,9 @@ def gen_case(rng: np.random.Generator) -> tuple[str, dict, tuple, float]:
     return kind, {"kind": "polyline", "points": pts, "blend": blend}, lims, scale
 
 
-def ratio_1khz(traj, t0: float = 0.0) -> float:
-    """Largest joint-limit ratio of the 1 kHz samples of traj from t0 on."""
-    _, qd, qdd, qddd = traj.sample(np.arange(t0, traj.duration, 1e-3))
-    return float(max((np.abs(qd) / traj.vmax).max(), (np.abs(qdd) / traj.amax).max(),
-                     (np.abs(qddd) / traj.jmax).max()))
-
-
-def run_case(rng, msrs, user_error: type) -> tuple[str, dict, list[str]]:
+def run_case(rng, msrs, user_error: type, max_ratio) -> tuple[str, dict, list[str]]:
+    """One case: its tag, worst values and failures (max_ratio: benchmarks/msrs.py's
+    sampled check)."""
     kind, spec, lims, scale = gen_case(rng)
     d = spec["points"].shape[1]
     tag = f"{kind} n={spec['points'].shape[0]} d={d} s={scale}"
@@ -67,7 +63,7 @@ def run_case(rng, msrs, user_error: type) -> tuple[str, dict, list[str]]:
     if worst["slower"] > 1e-12:
         fails.append(f"improved slower by {worst['slower']:.3e}")
     for m, t in tr.items():
-        r = ratio_1khz(t)
+        r = float(max_ratio(t))
         worst["ratio"] = max(worst["ratio"], r)
         if r > 1.001:
             fails.append(f"{m}: limit ratio {r:.5f} at 1 kHz")
@@ -87,7 +83,7 @@ def run_case(rng, msrs, user_error: type) -> tuple[str, dict, list[str]]:
             tt = np.linspace(0.0, sw, 200)
             sa, sb = t.sample(tt), nt.sample(tt)
             pre = max(float(np.max(np.abs(sa[k] - sb[k]))) for k in range(3))
-            r = ratio_1khz(nt, sw)
+            r = float(max_ratio(nt, t0=sw))
             worst["cont"] = max(worst["cont"], cont)
             worst["prefix"] = max(worst["prefix"], pre)
             worst["appended_ratio"] = max(worst["appended_ratio"], r)
@@ -103,6 +99,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", type=int, default=60)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = ap.parse_args(argv)
+    from msrs import max_ratio
+
     from jaxdex import msrs
     from jaxdex.errors import UserError
     from jaxdex.jaxsetup import enable_compilation_cache
@@ -113,7 +111,7 @@ def main(argv=None) -> int:
     failed = []
     for case in range(args.cases):
         try:
-            tag, w, fails = run_case(rng, msrs, UserError)
+            tag, w, fails = run_case(rng, msrs, UserError, max_ratio)
         except Exception as e:  # a crash is a failure of the case, reported
             tag, w, fails = f"case {case}", {}, [f"{type(e).__name__}: {e}"]
             traceback.print_exc()
