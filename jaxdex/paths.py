@@ -117,68 +117,80 @@ def _subdivided(c: np.ndarray, lam0: np.ndarray, h: np.ndarray, sub: int):
     """Pieces c (n, 6, d) on [lam0, lam0 + h) (n,) each cut into ``sub`` cells: breaks
     (n * sub,) and local coefficients (n * sub, 6, d), re-expanded about each cell start."""
     delta = h[:, None] * np.arange(sub) / sub  # (n, sub)
-    m = np.arange(DEG)
-    e = m[None, :] - m[:, None]  # k - m
-    T = np.where(e >= 0, _BINOM * delta[..., None, None] ** np.maximum(e, 0), 0.0)
-    coefs = T @ c[:, None]  # (n, sub, 6, d)
+    coefs = _shift_matrix(delta) @ c[:, None]  # (n, sub, 6, d)
     return (lam0[:, None] + delta).reshape(-1), coefs.reshape((-1,) + c.shape[1:])
 
 
+_E = np.arange(DEG)[None, :] - np.arange(DEG)[:, None]  # k - m
+
+
+def _shift_matrix(delta: np.ndarray) -> np.ndarray:
+    """T (..., 6, 6) with T @ c the coefficients of a polynomial c re-expanded about
+    delta (...,): c'_m = sum_k C(k, m) delta^(k - m) c_k."""
+    return np.where(_E >= 0, _BINOM * delta[..., None, None] ** np.maximum(_E, 0), 0.0)
+
+
 def polyline(points: np.ndarray, blend: float = 0.0, *, sub: int = 4) -> PPath:
-    """Polyline through points (n, d) parameterised by arc length; see module docstring."""
+    """Polyline through points (n, d) parameterised by arc length; see module docstring.
+    (Few numpy calls: a re-plan rebuilds the path, and each call costs microseconds.)"""
     p = np.asarray(points, dtype=np.float64)
     n, d = p.shape
-    seg = np.diff(p, axis=0)
-    seglen = np.linalg.norm(seg, axis=1)
+    seg = p[1:] - p[:-1]
+    seglen = np.sqrt(np.add.reduce(seg * seg, axis=1))  # as np.linalg.norm(seg, axis=1)
     u = seg / seglen[:, None]
+    if not (blend > 0 and n > 2):  # a stop at every corner: one straight piece a segment
+        straight = seglen > 0
+        lam = np.concatenate([[0.0], np.cumsum(np.where(straight, seglen, 0.0))])
+        cs = np.zeros((n - 1, DEG, d))
+        cs[:, 0], cs[:, 1] = p[:-1], u
+        breaks = np.append(lam[:-1][straight], lam[-1])
+        st = np.ones(breaks.shape[0], bool)
+        return PPath(breaks, cs[straight], st, "polyline", p, lam, float(blend), sub)
     # per segment i: a straight piece from the end of the blend before corner i (if any)
     # to the start of the blend after it (if any), then that blend: a quintic Hermite
     # curve around corner i+1 over lambda length h = 2 b, cut into ``sub`` cells
-    inner = np.arange(n - 1) < n - 2
-    b_in = np.where(np.arange(n - 1) > 0, blend, 0.0)
-    b_out = np.where(inner, blend, 0.0)
+    b_in = np.full(n - 1, blend)
+    b_in[0] = 0.0
+    b_out = np.full(n - 1, blend)
+    b_out[-1] = 0.0
     length = seglen - b_in - b_out
     start = p[:-1] + b_in[:, None] * u
-    end = start + length[:, None] * u
     straight = length > 0
-    blended = b_out > 0
     h = 2.0 * blend
     # lambda at each piece start: running sum of the straight lengths and blend spans
-    steps = np.stack([np.where(straight, length, 0.0), np.where(blended, h, 0.0)], axis=1)
+    steps = np.empty((n - 1, 2))
+    steps[:, 0] = np.where(straight, length, 0.0)
+    steps[:, 1] = h
+    steps[-1, 1] = 0.0
     lam = np.concatenate([[0.0], np.cumsum(steps.reshape(-1))])
-    cs = np.zeros((n - 1, DEG, d))
-    cs[:, 0] = start
-    cs[:, 1] = u
-    parts = [cs[:, None]]  # (n - 1, 1 | sub, 6, d) pieces per segment
-    brk = [lam[0:-1:2, None]]
-    if np.any(blended):
-        p0, p1 = end[:-1], p[1:-1] + blend * u[1:]
-        m0, m1 = h * u[:-1], h * u[1:]
-        cb = np.zeros((n - 2, DEG, d))
-        cb[:, 0] = p0
-        cb[:, 1] = m0
-        cb[:, 3] = -10 * p0 - 6 * m0 - 4 * m1 + 10 * p1
-        cb[:, 4] = 15 * p0 + 8 * m0 + 7 * m1 - 15 * p1
-        cb[:, 5] = -6 * p0 - 3 * m0 - 3 * m1 + 6 * p1
-        cb = cb / h ** np.arange(DEG)[:, None]
-        bb, bc = _subdivided(cb, lam[1:-2:2], np.full(n - 2, h), sub)
-        pad = lambda a: np.concatenate([a, np.zeros((1,) + a.shape[1:])])  # noqa: E731
-        parts.append(pad(bc.reshape(n - 2, sub, DEG, d)))
-        brk.append(pad(bb.reshape(n - 2, sub)))
-    keep = np.concatenate([straight[:, None]] + [np.repeat(blended[:, None], sub, 1)]
-                          * (len(parts) - 1), axis=1)
-    coefs = np.concatenate(parts, axis=1)[keep]
-    breaks = np.concatenate([np.concatenate(brk, axis=1)[keep], lam[-1:]])
-    kind = np.concatenate([np.zeros((n - 1, 1), bool)] + [np.ones((n - 1, sub), bool)]
-                          * (len(parts) - 1), axis=1)[keep]
-    st = np.concatenate([~kind & (blend == 0.0), [True]])
-    st[0] = not kind[0]  # the first piece: at rest unless it is a blend cell
-    if blend > 0:
-        st[1:-1] = False
+    # rows (n - 1, 1 + sub): the straight piece, then the blend cells after it
+    cf = np.zeros((n - 1, 1 + sub, DEG, d))
+    cf[:, 0, 0], cf[:, 0, 1] = start, u
+    p0 = start[:-1] + length[:-1, None] * u[:-1]
+    p1 = p[1:-1] + blend * u[1:]
+    m0, m1 = h * u[:-1], h * u[1:]
+    cb = np.zeros((n - 2, DEG, d))
+    cb[:, 0] = p0
+    cb[:, 1] = m0
+    cb[:, 3] = -10 * p0 - 6 * m0 - 4 * m1 + 10 * p1
+    cb[:, 4] = 15 * p0 + 8 * m0 + 7 * m1 - 15 * p1
+    cb[:, 5] = -6 * p0 - 3 * m0 - 3 * m1 + 6 * p1
+    cb = cb / h ** np.arange(DEG)[:, None]
+    delta = h * np.arange(sub) / sub  # (sub,) the same for every blend
+    cf[:-1, 1:] = _shift_matrix(delta) @ cb[:, None]
+    bf = np.zeros((n - 1, 1 + sub))
+    bf[:, 0] = lam[0:-1:2]
+    bf[:-1, 1:] = lam[1:-2:2, None] + delta
+    keep = np.ones((n - 1, 1 + sub), bool)
+    keep[:, 0] = straight
+    keep[-1, 1:] = False
+    breaks = np.append(bf[keep], lam[-1])
+    st = np.zeros(breaks.shape[0], bool)
+    st[0] = straight[0]  # the first piece: at rest unless it is a blend cell
+    st[-1] = True
     plam = np.full(n, np.nan)
-    plam[0] = 0.0
-    plam[1:][~blended] = lam[1:-1:2][~blended]
-    return PPath(breaks, coefs, st, "polyline", p, plam, float(blend), sub)
+    plam[0], plam[-1] = 0.0, lam[-2]
+    return PPath(breaks, cf[keep], st, "polyline", p, plam, float(blend), sub)
 
 
 def spline_coefficients(knots: np.ndarray, points: np.ndarray) -> np.ndarray:
