@@ -69,9 +69,14 @@ class Spline(NamedTuple):
     peak: float
 
 
+SPLINE_COLUMNS = Spline._fields  # columns of ``Trajectory.spline_table``
+
+
 @dataclass
 class Trajectory:
-    """A time-parameterised path. Pieces (N,) of constant jerk: t0, lam0, v0, a0, jerk."""
+    """A time-parameterised path. Pieces (N,) of constant jerk: t0, lam0, v0, a0, jerk;
+    spline_table (S, 7): one row per spline, columns ``SPLINE_COLUMNS`` (``splines``: the
+    same as a list of Spline, built on first use)."""
 
     path: PPath
     vmax: np.ndarray
@@ -84,7 +89,7 @@ class Trajectory:
     a0: np.ndarray
     jerk: np.ndarray
     duration: float
-    splines: list[Spline]
+    spline_table: np.ndarray
     time_original: float
     switch_time: float | None = None
     rounds: int = 0
@@ -107,6 +112,11 @@ class Trajectory:
         _, qd, qdd, qddd = self._joints(i, x, side)
         return float(max((np.abs(qd) / self.vmax).max(), (np.abs(qdd) / self.amax).max(),
                          (np.abs(qddd) / self.jmax).max()))
+
+    @cached_property
+    def splines(self) -> list[Spline]:
+        """The splines of lambda(t) in time order."""
+        return [Spline(*r) for r in self.spline_table.tolist()]
 
     @cached_property
     def _durations(self) -> np.ndarray:
@@ -189,7 +199,7 @@ class Trajectory:
         """JSON-ready summary."""
         return {"duration": self.duration, "mode": self.mode, "kind": self.path.kind,
                 "points": int(self.path.points.shape[0]), "joints": self.path.dof,
-                "cells": self.path.pieces, "splines": len(self.splines),
+                "cells": self.path.pieces, "splines": len(self.spline_table),
                 "time_original": self.time_original, "max_limit_ratio": self.max_ratio,
                 "path_length": self.path.length}
 
@@ -348,18 +358,20 @@ def _call(p: PPath, vmax, amax, jmax, w0, mode, rounds, params, least: int = 32)
         return _unpack(np.asarray(flat), K.slots(cells))
 
 
-def _splines(law: K.TimeLaw) -> list[Spline]:
+def _spline_table(law: K.TimeLaw) -> np.ndarray:
+    """Rows (S, 7) of the valid spline slots, columns ``SPLINE_COLUMNS``."""
     g = np.nonzero(law.valid)[0]
-    cols = (law.node_t[g], law.node_t[g + 1], law.node_lam[g], law.node_lam[g + 1],
-            law.node_v[g], law.node_v[g + 1], law.peak[g])
-    return [Spline(*r) for r in zip(*(c.tolist() for c in cols), strict=True)]
+    return np.stack([law.node_t[g], law.node_t[g + 1], law.node_lam[g], law.node_lam[g + 1],
+                     law.node_v[g], law.node_v[g + 1], law.peak[g]], axis=1)
 
 
 def _trajectory(p, vmax, amax, jmax, mode, law, info, rounds) -> Trajectory:
-    keep = np.diff(np.concatenate([law.t0, [law.duration]])) > 0
+    keep = np.empty(law.t0.shape[0], bool)  # pieces of positive duration, and the first
+    np.greater(law.t0[1:], law.t0[:-1], out=keep[:-1])
+    keep[-1] = law.duration > law.t0[-1]
     keep[0] = True
     return Trajectory(p, vmax, amax, jmax, mode, law.t0[keep], law.lam0[keep], law.v0[keep],
-                      law.a0[keep], law.jerk[keep], float(law.duration), _splines(law),
+                      law.a0[keep], law.jerk[keep], float(law.duration), _spline_table(law),
                       float(info.time_original), rounds=rounds)
 
 
@@ -486,14 +498,17 @@ def replan(traj: Trajectory, points: Any, t_s: float) -> Trajectory:
         raise user_error("replan", "points", pts.shape, f"{traj.path.dof} joints")
     new = polyline(pts, traj.path.blend, sub=traj.path.sub)
     c = _first_difference(traj.path, new)
-    cell_of = {float(b): i for i, b in enumerate(traj.path.breaks)}
-    nodes = [(s.t0, s.lam0, s.v0) for s in traj.splines] + [
-        (traj.duration, traj.path.length, 0.0)]
+    tab = traj.spline_table
+    node_t = np.append(tab[:, 0], traj.duration)  # spline starts, then the end
+    node_lam = np.append(tab[:, 2], traj.path.length)
+    node_v = np.append(tab[:, 4], 0.0)
+    brk = traj.path.breaks
+    cell = np.searchsorted(brk, node_lam, side="right") - 1  # the last break equal to it
+    on_break = (cell >= 0) & (brk[np.maximum(cell, 0)] == node_lam)
+    ok = (node_t >= t_s) & on_break & (cell <= c) & (cell < new.pieces)
     tried = 0
-    for t_k, lam_k, v_k in nodes:
-        k = cell_of.get(float(lam_k))
-        if t_k < t_s or k is None or k > c or k >= new.pieces:
-            continue
+    for n in np.nonzero(ok)[0]:
+        t_k, k, v_k = float(node_t[n]), int(cell[n]), float(node_v[n])
         tried += 1
         rest = PPath(new.breaks[k:], new.coefs[k:], new.stops[k:], "polyline", new.points,
                      new.point_lambda, new.blend, new.sub)
@@ -504,16 +519,16 @@ def replan(traj: Trajectory, points: Any, t_s: float) -> Trajectory:
         tail = _trajectory(new, traj.vmax, traj.amax, traj.jmax, traj.mode, law, info,
                            traj.rounds)
         keep = traj.t0 < t_k
-        splines = [s for s in traj.splines if s.t1 <= t_k + 1e-12] + [
-            Spline(s.t0 + t_k, s.t1 + t_k, s.lam0, s.lam1, s.v0, s.v1, s.peak)
-            for s in tail.splines]
+        shifted = tail.spline_table.copy()
+        shifted[:, :2] += t_k
+        table = np.concatenate([tab[tab[:, 1] <= t_k + 1e-12], shifted])
         return Trajectory(new, traj.vmax, traj.amax, traj.jmax, traj.mode,
                           np.concatenate([traj.t0[keep], tail.t0 + t_k]),
                           np.concatenate([traj.lam0[keep], tail.lam0]),
                           np.concatenate([traj.v0[keep], tail.v0]),
                           np.concatenate([traj.a0[keep], tail.a0]),
                           np.concatenate([traj.jerk[keep], tail.jerk]),
-                          float(t_k + tail.duration), splines, float("nan"),
+                          float(t_k + tail.duration), table, float("nan"),
                           float(t_k), traj.rounds)
     raise UserError(f"replan: t_s = {t_s!r}: too late for this change (no spline boundary "
                     f"left on the unchanged part of the path; {tried} tried)")
