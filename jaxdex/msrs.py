@@ -230,50 +230,73 @@ def pad_limits(lim: np.ndarray, d: int) -> np.ndarray:
     return out
 
 
-def coef_count(p: PPath) -> int:
-    """Polynomial coefficients the kernel needs for path p: 4 when every piece is cubic
-    (its cell bounds are then exact without samples), else all of them."""
-    return 4 if not np.any(p.coefs[:, 4:]) else p.coefs.shape[1]
+def coef_count(coefs: np.ndarray) -> int:
+    """Polynomial coefficients the kernel needs for pieces coefs (..., 6, d): 4 when every
+    piece is cubic (its cell bounds are then exact without samples), else all of them."""
+    return 4 if not np.any(coefs[..., 4:, :]) else coefs.shape[-2]
 
 
 def pad_paths(paths: Sequence[PPath], cells: int, joints: int | None = None,
               coefs_n: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """breaks (B, cells+1), coefs (B, cells, D, d), stops (B, cells+1): B paths padded
-    with empty cells at the end (and zero joints, d = max(dofs, joints)) into preallocated
-    arrays (per path a few slice copies: stacking per-path pads cost ~60 us a path, more
-    than half the batch goal for 1000 paths); D = coefs_n, default the largest
-    ``coef_count``."""
-    need = max(coef_count(p) for p in paths)
+    with empty cells at the end (and zero joints, d = max(dofs, joints)); D = coefs_n,
+    default ``coef_count`` of all their pieces (4 when every piece is cubic). The
+    paths are joined and scattered into the padded arrays by index arrays (one path at a
+    time cost ~20 us a path, a fifth of the batch goal for 1000 paths)."""
+    B = len(paths)
+    P = np.fromiter((p.pieces for p in paths), int, B)
+    if np.any(P > cells):
+        raise ValueError("cells < path pieces")
+    d = max(max(p.dof for p in paths), joints or 0)
+    allc = np.concatenate([p.coefs if p.dof == d else
+                           np.pad(p.coefs, ((0, 0), (0, 0), (0, d - p.dof))) for p in paths])
+    need = coef_count(allc)
     D = need if coefs_n is None else coefs_n
     if D < need:
         raise ValueError("coefs_n drops non-zero coefficients")
-    if any(cells < p.pieces for p in paths):
-        raise ValueError("cells < path pieces")
-    B = len(paths)
-    d = max(max(p.dof for p in paths), joints or 0)
-    breaks = np.empty((B, cells + 1))
+    allb = np.concatenate([p.breaks for p in paths])  # (sum P + B,)
+    ends = np.cumsum(P + 1) - 1  # index of each path's last break in allb
+    rows = np.repeat(np.arange(B), P + 1)
+    cols = np.arange(allb.shape[0]) - np.repeat(ends - P, P + 1)
+    breaks = np.repeat(allb[ends, None], cells + 1, axis=1)  # padding: the last break
+    breaks[rows, cols] = allb
     stops = np.ones((B, cells + 1), bool)
+    stops[rows, cols] = np.concatenate([p.stops for p in paths])
     coefs = np.zeros((B, cells, D, d))
-    for b, p in enumerate(paths):
-        P, n = p.pieces, min(D, p.coefs.shape[1])
-        breaks[b, :P + 1] = p.breaks
-        breaks[b, P + 1:] = p.breaks[-1]
-        stops[b, :P + 1] = p.stops
-        coefs[b, :P, :n, :p.dof] = p.coefs[:, :n]
-        # the end point: the last piece at its full length
-        last = p.coefs[-1]
-        x = p.breaks[-1] - p.breaks[-2]
-        coefs[b, P:, 0, :p.dof] = (x ** np.arange(last.shape[0])) @ last
+    rows_c = np.repeat(np.arange(B), P)
+    cols_c = np.arange(allc.shape[0]) - np.repeat(ends - P - np.arange(B), P)
+    n = min(D, allc.shape[1])
+    coefs[rows_c, cols_c, :n] = allc[:, :n]
+    # padding cells hold the end point: the last piece at its full length
+    last = allc[ends - np.arange(B) - 1]  # (B, 6, d)
+    x = allb[ends] - allb[ends - 1]
+    end = np.matmul((x[:, None] ** np.arange(last.shape[1]))[:, None, :], last)[:, 0]
+    pad = np.arange(cells)[None, :] >= P[:, None]  # (B, cells)
+    coefs[:, :, 0][pad] = np.repeat(end, cells - P, axis=0)
     return breaks, coefs, stops
 
 
 def pad_path(p: PPath, cells: int, joints: int | None = None, coefs_n: int | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """breaks (cells+1,), coefs (cells, D, joints), stops (cells+1,): the path padded with
-    empty cells at the end (and zero joints); D = coefs_n, default ``coef_count(p)``
-    (``pad_paths`` of one path)."""
-    breaks, coefs, stops = pad_paths([p], cells, joints, coefs_n)
-    return breaks[0], coefs[0], stops[0]
+    """breaks (cells+1,), coefs (cells, D, joints), stops (cells+1,): the path padded as by
+    ``pad_paths`` (D = coefs_n, default ``coef_count(p.coefs)``), by slices (for one path
+    the index arrays of pad_paths cost ~3x as much: 107 vs 31 us, 76 cells)."""
+    P, need = p.pieces, coef_count(p.coefs)
+    D = need if coefs_n is None else coefs_n
+    if D < need:
+        raise ValueError("coefs_n drops non-zero coefficients")
+    if cells < P:
+        raise ValueError("cells < path pieces")
+    n = min(D, p.coefs.shape[1])
+    breaks = np.empty(cells + 1)
+    breaks[:P + 1], breaks[P + 1:] = p.breaks, p.breaks[-1]
+    stops = np.ones(cells + 1, bool)
+    stops[:P + 1] = p.stops
+    coefs = np.zeros((cells, D, max(p.dof, joints or 0)))
+    coefs[:P, :n, :p.dof] = p.coefs[:, :n]
+    x = p.breaks[-1] - p.breaks[-2]  # the end point: the last piece at its full length
+    coefs[P:, 0, :p.dof] = (x ** np.arange(p.coefs.shape[1])) @ p.coefs[-1]
+    return breaks, coefs, stops
 
 
 @partial(jax.jit, static_argnames=("mode", "rounds", "verify"))
