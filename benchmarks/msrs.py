@@ -303,6 +303,12 @@ def main(argv=None) -> int:
     row("improved_gain_min", "improved_vs_original", gain.min(), "%", n_paths, "must be >= 0")
     row("improved_gain_max", "improved_vs_original", gain.max(), "%", n_paths)
     row("toppra_runtime_median", "2001_gridpoints", 1e3 * np.median(topp_rt), "ms", n_paths)
+    # the price of jerk split: with jmax x 1000 (jerk almost free) what is left of the
+    # ratio comes from the cells (limits constant on a cell) and the spline structure
+    for m in msrs.MODES:
+        free = msrs.plan_batch(paths, V6, A6, 1e3 * J6, mode=m)[0] / tp
+        row("toppra_ratio_mean_jmax_x1000", m, free.mean(), "1", n_paths,
+            "jerk almost free: the part of the ratio not due to jerk")
     from jaxdex.paths import load_path
 
     spec = load_path(ROOT / "configs" / "paths" / "spline6.toml")
@@ -313,7 +319,7 @@ def main(argv=None) -> int:
         row("toppra_ratio", f"configs/paths/spline6.toml_{m}", tr.duration / tc_, "1", 1,
             "goal <= 1.15")
 
-    # 6. speed of one 20-point path (76 cells -> bucket 128)
+    # 6. speed of one 20-point path (76 cells -> bucket 80)
     p20 = cubic_spline(gen_path(7, n=20))
     d = msrs.joint_bucket(6)
     b, c, st = msrs.pad_path(p20, msrs.bucket(p20.pieces), d)
