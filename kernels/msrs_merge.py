@@ -154,16 +154,19 @@ def chunk_merge(base: Plan, up: Chunks, dn: Chunks, grid: Array):
                   for m in range(M))
     lo_, top_ = (jnp.broadcast_to(y[..., None], A.shape) for y in (lo, top))
     ok = admits(cells, sel(up.x, g(dn.x)), grid, lo_, top_, A, J, k, up.amax, up.jmax)
-    dist = scurve_dist(lo_, top_, A, J)
-    md = up.H[..., None]
-    T = scurve_time(top_ - lo_, A, J) + jnp.where(
-        top_ > 0, (md - dist) / jnp.where(top_ > 0, top_, 1.0), BIG)
-    T = jnp.where(ok & (dist <= md) & up.ok[..., None], T, BIG)  # (P, M, T)
-    kb = jnp.argmin(T, axis=-1)[..., None]
-    take = lambda a: jnp.take_along_axis(a, kb, -1)[..., 0]  # noqa: E731
+    # the chunk times in (M, T, P), the order of ``admits`` (cells last)
+    c3 = lambda a: jnp.transpose(a, (1, 2, 0))  # noqa: E731  (P, M, T) -> (M, T, P)
+    c2 = lambda a: a.T[:, None, :]  # noqa: E731  (P, M) -> (M, 1, P)
+    At, Jt, lot, topt, md = c3(A), c3(J), c2(lo), c2(top), c2(up.H)
+    dist = scurve_dist(lot, topt, At, Jt)
+    T = scurve_time(topt - lot, At, Jt) + jnp.where(
+        topt > 0, (md - dist) / jnp.where(topt > 0, topt, 1.0), BIG)
+    T = jnp.where(ok & (dist <= md) & c2(up.ok), T, BIG)  # (M, T, P)
+    kb = jnp.argmin(T, axis=1)[:, None, :]  # (M, 1, P)
+    take = lambda a: jnp.take_along_axis(a, kb, 1)[:, 0].T  # noqa: E731  (P, M)
     Tm = take(T).at[:, 0].set(base.pk.time)  # (P, M): chunk of size m+1 ends at i
     topm = top.at[:, 0].set(base.pk.peak)
-    Am, Jm = take(A).at[:, 0].set(base.pk.lim.Au), take(J).at[:, 0].set(base.pk.lim.Ju)
+    Am, Jm = take(At).at[:, 0].set(base.pk.lim.Au), take(Jt).at[:, 0].set(base.pk.lim.Ju)
 
     choice = _best_split(Tm)  # (P,) chunk size - 1 ending at i
     start = _chunk_starts(choice)

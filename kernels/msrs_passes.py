@@ -253,15 +253,21 @@ def admits(cells: tuple, x: Array, grid: Array, v0: Array, v1: Array, A: Array,
            J: Array, k: Array, amax: Array, jmax: Array) -> Array:
     """The S-curves v0 -> v1 (P, M, T) with trial limits A, J at levels k keep every
     cell's own limits (``_umax`` of cells, the test of ``_admits_u`` with x (P, M, Mj));
-    only the cells j <= m of the chunk of m + 1 cells are evaluated, on (T, m + 1, P)."""
+    only the cells j <= m of the chunk of m + 1 cells are evaluated, on (T, m + 1, P).
+    Returns (M, T, P) (cells last, as computed: a consumer in (P, M, T) order made XLA
+    fuse this test into a loop over P-major elements, ~0.5 ms on a 160-cell path)."""
     um = _umax(cells, grid, A, J, k, amax, jmax)  # (M, T, Mj, P)
     out = []
     for m in range(um.shape[0]):
         u = um[m, :, :m + 1]  # (T, m + 1, P)
         v0_, v1_, A_, J_ = (y[:, m].T[:, None, :] for y in (v0, v1, A, J))  # (T, 1, P)
         xm = x[:, m, :m + 1].T  # (m + 1, P)
-        out.append(jnp.all(_left_before(u, xm, v0_, v1_, A_, J_), axis=1))  # (T, P)
-    return jnp.transpose(jnp.stack(out), (2, 0, 1))  # (P, M, T)
+        lb = _left_before(u, xm, v0_, v1_, A_, J_)  # (T, m + 1, P)
+        ok = lb[:, 0]
+        for j in range(1, m + 1):  # elementwise, not a reduction: XLA vectorises it on P
+            ok = ok & lb[:, j]
+        out.append(ok)  # (T, P)
+    return jnp.stack(out)  # (M, T, P)
 
 
 def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
