@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 from jaxdex.kernels.msrs_profile import BIG, TINY, UNROLL, CellLimits, Limits, level
-from jaxdex.kernels.msrs_scurve import cbrt_up, reach, reach_consts, scurve_pos
+from jaxdex.kernels.msrs_scurve import cbrt0_up, cbrt_up, reach, reach_consts, scurve_pos
 
 LEVELS = (1.0, 0.95, 0.9, 0.85, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1)
 
@@ -301,7 +301,7 @@ def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
             [a.reshape(a.shape[0], n), jnp.broadcast_to(b, (b.shape[0], L))], axis=1)
         d_all = fl(jnp.broadcast_to(ch.H[..., None], A.shape), h[:, None])
         A_all, J_all = fl(A, LA), fl(J, LJ)
-        rc = reach_consts(d_all, A_all, J_all)
+        rc = reach_consts(d_all, A_all, J_all, cbrt0_up)  # cbrt(q): q = 0 in empty cells
 
         def step(hist, xs):  # hist[m]: speed at the far node of the chunk of m+1 cells
             Vm, ok, x, A, J, gk, i, ci, ui, da, Aa, Ja, rc = xs

@@ -32,11 +32,16 @@ def cbrt_up(z: Array) -> Array:
     return y
 
 
-def reach_consts(d: Array, A: Array, J: Array) -> tuple[Array, ...]:
+def cbrt0_up(z: Array) -> Array:
+    """``cbrt_up`` for z >= 0 (0 at 0)."""
+    return jnp.where(z > 0, cbrt_up(jnp.maximum(z, jnp.finfo(z.dtype).tiny)), 0.0)
+
+
+def reach_consts(d: Array, A: Array, J: Array, cbrt=jnp.cbrt) -> tuple[Array, ...]:
     """The parts of ``reach`` that do not depend on the start speed w (a pass scan
-    computes them for all its steps before the scan)."""
+    computes them for all its steps before the scan; cbrt: as in ``reach``)."""
     q = d / J
-    return A * A / J, A * A, 2.0 * d * A * J, 8.0 * d * A * J * J, q, 0.25 * q * q, jnp.cbrt(q)
+    return A * A / J, A * A, 2.0 * d * A * J, 8.0 * d * A * J * J, q, 0.25 * q * q, cbrt(q)
 
 
 def reach(w: Array, d: Array, A: Array, J: Array, consts: tuple | None = None,
