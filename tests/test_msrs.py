@@ -402,6 +402,35 @@ def test_append_and_modify_are_continuous(blend):
         old.modify([[2.2, 1.6], [3.0, 2.0]], old.duration * 0.999)
 
 
+def test_appended_splines_follow_the_law_and_append_again():
+    """The spline table of an appended trajectory (old splines before the switch, the
+    re-planned ones shifted by it) tiles [0, duration] and matches its time law; a second
+    append picks its switch node from that table and stays continuous."""
+    p = np.array([[0.0, 0.0], [1.0, 0.2], [1.5, 1.0], [2.5, 1.2]])
+    V2, A2, J2 = np.array([1.0, 1.0]), np.array([2.0, 2.0]), np.array([10.0, 10.0])
+    old = msrs.plan({"kind": "polyline", "points": p, "blend": 0.1}, V2, A2, J2,
+                    mode="original")
+    one = old.append([[3.0, 0.5]], 0.35 * old.duration)
+    two = one.append([[3.5, 1.0]], 0.6 * one.duration)
+    for tr in (one, two):
+        tab = tr.spline_table
+        assert tab.shape == (len(tr.splines), len(msrs.SPLINE_COLUMNS))
+        assert tab[0, 0] == 0.0 and tab[-1, 1] == pytest.approx(tr.duration, abs=1e-12)
+        np.testing.assert_allclose(tab[1:, 0], tab[:-1, 1], atol=1e-12)  # no gap
+        np.testing.assert_allclose(tab[1:, 2], tab[:-1, 3], atol=1e-12)
+        lam, ld = tr.lam(tab[:, 0])[:2]
+        np.testing.assert_allclose(lam, tab[:, 2], atol=1e-8)
+        np.testing.assert_allclose(ld, tab[:, 4], atol=1e-9)
+        assert tr.splines[-1].lam1 == pytest.approx(tr.path.length, abs=1e-9)
+    assert two.switch_time >= 0.6 * one.duration
+    assert any(abs(s.t0 - two.switch_time) < 1e-12 for s in two.splines)
+    tt = np.linspace(0, 0.6 * one.duration, 301)
+    for a, b in zip(two.sample(tt), one.sample(tt), strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-12)
+    left, right = one_sided(two, two.switch_time)
+    np.testing.assert_allclose(left, right, atol=1e-9)
+
+
 @pytest.mark.parametrize("mode", ["original", "improved"])
 def test_every_spline_ends_on_its_node(mode):
     """The time law is continuous in lambda: each spline covers exactly its cells (seed 1
