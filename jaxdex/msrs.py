@@ -389,9 +389,7 @@ def _spline_table(law: K.TimeLaw) -> np.ndarray:
 
 
 def _trajectory(p, vmax, amax, jmax, mode, law, info, rounds) -> Trajectory:
-    keep = np.empty(law.t0.shape[0], bool)  # pieces of positive duration, and the first
-    np.greater(law.t0[1:], law.t0[:-1], out=keep[:-1])
-    keep[-1] = law.duration > law.t0[-1]
+    keep = np.diff(np.concatenate([law.t0, [law.duration]])) > 0
     keep[0] = True
     return Trajectory(p, vmax, amax, jmax, mode, law.t0[keep], law.lam0[keep], law.v0[keep],
                       law.a0[keep], law.jerk[keep], float(law.duration), _spline_table(law),
