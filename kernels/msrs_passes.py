@@ -15,26 +15,35 @@ from jaxdex.kernels.msrs_scurve import cbrt0_up, cbrt_up, reach, reach_consts, s
 LEVELS = (1.0, 0.95, 0.9, 0.85, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1)
 
 
-def pass_step(w: Array, h: Array, A: Array, J: Array, U: Array, cap: Array) -> Array:
+def pass_step(w: Array, h: Array, A: Array, J: Array, U: Array, cap: Array,
+              consts: tuple) -> Array:
     """One step of the node passes: the speed (capped by cap) reached from w over a cell
-    of length h, the best of min(U_k, reach with the limits A_k, J_k valid up to U_k)."""
-    return jnp.minimum(cap, jnp.max(jnp.minimum(U, reach(w, h[..., None], A, J)), axis=-1))
+    of length h (K,), the best of min(U_k, reach with the limits A_k, J_k valid up to
+    U_k); consts: ``reach_consts(h, A, J, cbrt0_up)`` (computed before the scan)."""
+    return jnp.minimum(cap, jnp.max(jnp.minimum(U, reach(w, h, A, J, consts, cbrt_up)),
+                                    axis=-1))
 
 
 def node_speeds(h: Array, lim: Limits, top: Array, ncap: Array, w0: Array) -> Array:
     """Forward (up limits) / backward (down limits) passes: node speeds w (P+1,) with
     w_0 = min(w0, ncap_0), w_P = 0. lim (P, K): limits of each cell valid at speeds up
-    to top (P, K) (speed levels); a step takes the best level, min(top, reach)."""
+    to top (P, K) (speed levels); a step takes the best level, min(top, reach). The
+    speed-independent parts of reach come before the scans (cube roots by ``cbrt0_up``
+    / ``cbrt_up``: a scalar library call per element with jnp.cbrt on XLA CPU)."""
 
     def step(w, xs):
-        wn = pass_step(w, *xs)
+        h, A, J, U, cap, *rc = xs
+        wn = pass_step(w, h, A, J, U, cap, tuple(rc))
         return wn, wn
 
+    hk = jnp.broadcast_to(h[:, None], lim.Au.shape)
+    rcu = reach_consts(hk, lim.Au, lim.Ju, cbrt0_up)
+    rcd = reach_consts(hk, lim.Ad, lim.Jd, cbrt0_up)
     w_start = jnp.minimum(w0, ncap[0])
-    _, wf = jax.lax.scan(step, w_start, (h, lim.Au, lim.Ju, top, ncap[1:]), unroll=UNROLL)
+    _, wf = jax.lax.scan(step, w_start, (hk, lim.Au, lim.Ju, top, ncap[1:], *rcu), unroll=UNROLL)
     wf = jnp.concatenate([w_start[None], wf])
     end = jnp.zeros((), h.dtype)
-    _, wb = jax.lax.scan(step, end, (h, lim.Ad, lim.Jd, top, wf[:-1]), reverse=True,
+    _, wb = jax.lax.scan(step, end, (hk, lim.Ad, lim.Jd, top, wf[:-1], *rcd), reverse=True,
                          unroll=UNROLL)
     return jnp.concatenate([wb, end[None]])
 
