@@ -14,6 +14,7 @@ from jaxdex.kernels.msrs_profile import (
     CellLimits,
     Limits,
     eval_path,
+    limit_consts,
     speed_limits,
     table_lookup,
 )
@@ -87,9 +88,11 @@ def best_peak(wa: Array, wb: Array, cl: CellLimits, lims: tuple, cjc: Array,
     lo = jnp.maximum(wa, wb)
     hi = jnp.maximum(cl.V, lo)
 
+    C = limit_consts(cl.B) if table is None else None  # hoisted out of the bisection
+
     def limits_at(w):
         if table is None:
-            return speed_limits(cl.B, w, *lims, cjc)
+            return speed_limits(C, w, *lims, cjc)
         return table_lookup(table[1], table[0], w)
 
     def at(w):

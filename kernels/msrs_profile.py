@@ -116,30 +116,46 @@ def speed_cap(B: Array, vmax: Array, amax: Array, jmax: Array) -> Array:
     return jnp.clip(jnp.min(vk, axis=-1) * (1.0 - 1e-9), TINY, BIG)
 
 
-def speed_limits(B: Array, U: Array, vmax: Array, amax: Array, jmax: Array,
+def limit_consts(B: Array) -> tuple[Array, ...]:
+    """The speed-independent parts of ``speed_limits`` of cells with bounds B (..., 5, d):
+    q'+, q'-, q''+, q''-, |q'''|, 3 max|q''| and the reciprocals of q'+, q'-, max|q'|,
+    3 max|q''| (0 where the bound is 0), each (..., d). (Divisions cost several
+    multiply-adds on CPU; the limits then divide by the speed only.)"""
+    p1, n1, p2, n2, m3 = (B[..., i, :] for i in range(5))
+    m23 = 3.0 * jnp.maximum(p2, n2)
+    rec = lambda x: jnp.where(x > 0, 1.0 / jnp.where(x > 0, x, 1.0), 0.0)  # noqa: E731
+    return p1, n1, p2, n2, m3, m23, rec(p1), rec(n1), rec(jnp.maximum(p1, n1)), rec(m23)
+
+
+def speed_limits(B: Array | tuple, U: Array, vmax: Array, amax: Array, jmax: Array,
                  cjc: Array) -> Limits:
-    """Path acceleration and jerk limits (...,) for speeds <= U (...,); B (..., 5, d).
+    """Path acceleration and jerk limits (...,) for speeds <= U (...,); B (..., 5, d) or
+    its ``limit_consts`` (computed once for calls on the same cells at other speeds).
 
     Accelerating (ldd in [0, A]): q'+ A + q''+ U^2 <= amax and q'- A + q''- U^2 <= amax;
     decelerating swaps q'+ and q'-. Jerk: |q'| J + 3 |q''| U A + |q'''| U^3 <= jmax with
     r = jmax - |q'''| U^3: A is also capped by 3 |q''| U A <= cjc r, and J takes what is
     left, J = min_k (r - 3 |q''| U A) / |q'| (per direction). At a lower speed every
-    term is smaller, so the limits at U hold at every lower speed.
+    term is smaller, so the limits at U hold at every lower speed. (Quotients are
+    products with reciprocals: within an ulp or two of the divisions.)
     """
-    p1, n1, p2, n2, m3 = (B[..., i, :] for i in range(5))
-    m1, m2 = jnp.maximum(p1, n1), jnp.maximum(p2, n2)
+    C = B if isinstance(B, tuple) else limit_consts(B)
+    p1, n1, p2, n2, m3, m23, ip1, in1, im1, im23 = C
     Uc = U[..., None]
     U2 = Uc**2
     jr = jmax - m3 * Uc**3
-    ja = safe_div(cjc * jr, 3.0 * m2 * Uc)
+    iu = im23 * jnp.where(Uc > 0, 1.0 / jnp.where(Uc > 0, Uc, 1.0), 0.0)
+    ja = jnp.where(iu > 0, cjc * jr * iu, BIG)
     rp, rn = amax - p2 * U2, amax - n2 * U2
+    mU = m23 * Uc
+    neg = (rp < 0) | (rn < 0)
     out = []
-    for a1, a2 in ((p1, n1), (n1, p1)):
-        ak = jnp.minimum(jnp.minimum(safe_div(rp, a1), safe_div(rn, a2)), ja)
-        ak = jnp.where((rp < 0) | (rn < 0), 0.0, ak)
-        A = jnp.clip(jnp.min(ak, axis=-1), TINY, BIG)
-        left = jnp.maximum(jr - 3.0 * m2 * Uc * A[..., None], 0.0)
-        J = jnp.clip(jnp.min(safe_div(left, m1), axis=-1), TINY, BIG)
+    for i1, i2 in ((ip1, in1), (in1, ip1)):
+        ak = jnp.minimum(jnp.minimum(jnp.where(i1 > 0, rp * i1, BIG),
+                                     jnp.where(i2 > 0, rn * i2, BIG)), ja)
+        A = jnp.clip(jnp.min(jnp.where(neg, 0.0, ak), axis=-1), TINY, BIG)
+        left = jnp.maximum(jr - mU * A[..., None], 0.0)
+        J = jnp.clip(jnp.min(jnp.where(im1 > 0, left * im1, BIG), axis=-1), TINY, BIG)
         out += [A, J]
     return Limits(*out)
 
