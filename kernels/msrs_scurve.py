@@ -44,12 +44,20 @@ def reach_consts(d: Array, A: Array, J: Array, cbrt=jnp.cbrt) -> tuple[Array, ..
     return A * A / J, A * A, 2.0 * d * A * J, 8.0 * d * A * J * J, q, 0.25 * q * q, cbrt(q)
 
 
+def cbrt_exp(z: Array) -> Array:
+    """cbrt(z) for z >= 0 as exp(log(z) / 3) (XLA CPU vectorises exp and log; jnp.cbrt is
+    a scalar library call): within ~1e-15 relative of the exact root, not a bound."""
+    return jnp.exp(jnp.log(z) / 3.0)
+
+
 def reach(w: Array, d: Array, A: Array, J: Array, consts: tuple | None = None,
-          cbrt=jnp.cbrt) -> Array:
+          cbrt=jnp.cbrt, newton: int = 3) -> Array:
     """Highest speed reachable from w (zero acceleration) within distance d >= 0;
-    consts: ``reach_consts(d, A, J)`` if computed beforehand; cbrt: the cube root of
-    the start of the Newton steps of the short case (``cbrt_up``: the same result to
-    rounding after the three steps, without a scalar library call)."""
+    consts: ``reach_consts(d, A, J)`` if computed beforehand. Short case: the real root
+    of J s^3 + 2 w s - d = 0 by Cardano in the form without cancellation,
+    s = q / (u^2 + p/3 + (p / 3u)^2) (q = d / J, p = 2 w / J, u the cube root by
+    ``cbrt``), then ``newton`` Newton steps (the pass scans use cbrt_exp and none: within
+    ~6e-15 of the polished root on 2e6 random cases, one fusion less per step each)."""
     aaj, aa, daj2, daj8, q, qq, cq = reach_consts(d, A, J) if consts is None else consts
     dstar = (2.0 * w + aaj) * A / J
     b = 2.0 * w * J + aa
@@ -60,9 +68,9 @@ def reach(w: Array, d: Array, A: Array, J: Array, consts: tuple | None = None,
     p = 2.0 * w / J
     r = jnp.sqrt(qq + (p / 3.0) ** 3)
     u = jnp.maximum(cbrt(0.5 * q + r), 1e-300)
-    s = jnp.maximum(u - p / (3.0 * u), 0.0)
-    s = jnp.minimum(s, cq)
-    for _ in range(3):
+    pu = p / (3.0 * u)
+    s = jnp.minimum(q / jnp.maximum(u * u + p / 3.0 + pu * pu, 1e-300), cq)
+    for _ in range(newton):
         f = J * s**3 + 2.0 * w * s - d
         s = jnp.maximum(s - f / jnp.maximum(3.0 * J * s * s + 2.0 * w, 1e-300), 0.0)
     ds = J * s * s

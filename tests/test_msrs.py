@@ -59,6 +59,20 @@ def test_reach_and_scurve_against_brentq():
         ref = brentq(lambda v, w=w, A=A, J=J, d=d: float(K.scurve_dist(w, v, A, J)) - d, w,
                      w + 1e3)
         assert got == pytest.approx(ref, rel=1e-10)
+    # the pass scans' form (cube root by exp/log, no Newton steps) on random cases in both
+    # the short (no acceleration limit) and the long case, from rest and at speed
+    from jaxdex.kernels import msrs_scurve as KS
+
+    rng = np.random.default_rng(4)
+    n = 400
+    lg = lambda lo, hi: 10.0 ** rng.uniform(lo, hi, n)  # noqa: E731
+    w = np.where(np.arange(n) % 5 == 0, 0.0, lg(-5, 1))
+    d, A, J = lg(-6, 1), lg(-2, 1.5), lg(-1, 2.5)
+    fast = np.asarray(KS.reach(w, d, A, J, KS.reach_consts(d, A, J, KS.cbrt0_up),
+                               KS.cbrt_exp, 0))
+    ref = np.array([brentq(lambda v, i=i: float(K.scurve_dist(w[i], v, A[i], J[i])) - d[i],
+                           w[i], w[i] + 1e4, xtol=1e-300, rtol=1e-15) for i in range(n)])
+    np.testing.assert_allclose(fast, ref, rtol=1e-13)
     # S-curve time for a speed change vs ruckig in velocity control is the same 1-D
     # problem as rest-to-rest over the distance it covers:
     T = float(K.scurve_time(np.float64(1.0), 2.0, 10.0))
