@@ -18,7 +18,9 @@ to an even number >= 6 of joints;
 ``plan_batch`` pads a list of paths (same number of joints) to one size and vmaps the
 kernel over them, split over the local devices (``plan_batch_kernel``; on CPU one per
 core with ``jaxdex.jaxsetup.use_host_devices``, as the jaxdex command does). Cubic paths
-go to the kernel with 4 polynomial coefficients (``coef_count``).
+go to the kernel with 4 polynomial coefficients (``coef_count``). While JAX's persistent
+compilation cache is on, ``plan`` calls the kernel through its export kept there
+(``jaxdex.export_cache``): a new process skips tracing and lowering it.
 
 Real-time modification (``Trajectory.replan``, ``append``, ``modify``) for polylines:
 the running trajectory is kept up to the first spline boundary at or after the switch
@@ -34,6 +36,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache, cached_property, partial
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
@@ -41,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec
 
+from jaxdex import export_cache
 from jaxdex.errors import UserError, user_error
 from jaxdex.kernels import msrs as K
 from jaxdex.kernels.devices import local_mesh
@@ -308,6 +312,13 @@ def _plan_jit(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode, rounds,
     return jnp.concatenate([jnp.ravel(x).astype(coefs.dtype) for x in (*law, *info)])
 
 
+# _plan_jit through its export kept next to the persistent compilation cache (a new
+# process skips tracing and lowering), keyed by the code it traces
+_plan_export = export_cache.exported(
+    _plan_jit, ("mode", "rounds", "verify"),
+    (__file__, *map(str, sorted(Path(K.__file__).parent.glob("msrs*.py")))))
+
+
 def _unpack(flat: np.ndarray, G: int) -> tuple[K.TimeLaw, K.PlanInfo]:
     """Inverse of the packing of ``_plan_jit`` for G spline slots (numpy views)."""
     N = 7 * G
@@ -376,8 +387,9 @@ def _call(p: PPath, vmax, amax, jmax, w0, mode, rounds, params, least: int = 32)
     breaks, coefs, stops = pad_path(p, cells, d)
     lims = [pad_limits(x, d) for x in (vmax, amax, jmax)]
     with jax.enable_x64(True):
-        flat = _plan_jit(breaks, coefs, stops, *lims, _params(params), np.float64(w0),
-                         mode, rounds)
+        kernel = _plan_export if export_cache.enabled() else _plan_jit
+        flat = kernel(breaks, coefs, stops, *lims, _params(params), np.float64(w0),
+                      mode=mode, rounds=rounds)
         return _unpack(np.asarray(flat), K.slots(cells))
 
 

@@ -326,10 +326,13 @@ def test_batch_equals_single_and_improved_not_slower():
 
 
 def test_no_recompile_for_same_bucket():
-    before = msrs._plan_jit._cache_size()
+    def kernels():  # the plain jit's, or its export's while the persistent cache is on
+        return msrs._plan_jit._cache_size() + msrs._plan_export._cache_size()
+
+    before = kernels()
     for s in range(3):
         msrs.plan(cubic_spline(random_spline(50 + s, n=7)), V6, A6, J6, mode="improved")
-    assert msrs._plan_jit._cache_size() - before <= 1
+    assert kernels() - before <= 1
 
 
 def test_kernel_follows_float32():
