@@ -10,14 +10,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 from jaxdex.kernels.msrs_profile import BIG, TINY, UNROLL, CellLimits, Limits, level
-from jaxdex.kernels.msrs_scurve import (
-    cbrt0_up,
-    cbrt_exp,
-    cbrt_up,
-    reach,
-    reach_consts,
-    scurve_pos,
-)
+from jaxdex.kernels.msrs_scurve import cbrt_up, scan_consts, scan_reach, scurve_pos
 
 LEVELS = (1.0, 0.95, 0.9, 0.85, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1)
 
@@ -26,18 +19,17 @@ def pass_step(w: Array, h: Array, A: Array, J: Array, U: Array, cap: Array,
               consts: tuple) -> Array:
     """One step of the node passes: the speed (capped by cap) reached from w over a cell
     of length h (K,), the best of min(U_k, reach with the limits A_k, J_k valid up to
-    U_k); consts: ``reach_consts(h, A, J, cbrt0_up)`` (computed before the scan)."""
-    return jnp.minimum(cap, jnp.max(jnp.minimum(U, reach(w, h, A, J, consts, cbrt_exp, 0)),
-                                    axis=-1))
+    U_k); consts: ``scan_consts(h, A, J)`` (computed before the scan)."""
+    return jnp.minimum(cap, jnp.max(jnp.minimum(U, scan_reach(w, h, A, J, consts)), axis=-1))
 
 
 def node_speeds(h: Array, lim: Limits, top: Array, ncap: Array, w0: Array) -> Array:
     """Forward (up limits) / backward (down limits) passes: node speeds w (P+1,) with
     w_0 = min(w0, ncap_0), w_P = 0. lim (P, K): limits of each cell valid at speeds up
     to top (P, K) (speed levels); a step takes the best level, min(top, reach). The
-    speed-independent parts of reach come before the scans; the steps take the cube
-    root by ``cbrt_exp`` without Newton steps (jnp.cbrt is a scalar library call per
-    element on XLA CPU; each Newton step is a fusion of its own)."""
+    speed-independent parts of reach come before the scans (``scan_consts``, ``scan_reach``:
+    jnp.cbrt is a scalar library call per element on XLA CPU; each Newton step is a
+    fusion of its own)."""
 
     def step(w, xs):
         h, A, J, U, cap, *rc = xs
@@ -45,8 +37,8 @@ def node_speeds(h: Array, lim: Limits, top: Array, ncap: Array, w0: Array) -> Ar
         return wn, wn
 
     hk = jnp.broadcast_to(h[:, None], lim.Au.shape)
-    rcu = reach_consts(hk, lim.Au, lim.Ju, cbrt0_up)
-    rcd = reach_consts(hk, lim.Ad, lim.Jd, cbrt0_up)
+    rcu = scan_consts(hk, lim.Au, lim.Ju)
+    rcd = scan_consts(hk, lim.Ad, lim.Jd)
     w_start = jnp.minimum(w0, ncap[0])
     _, wf = jax.lax.scan(step, w_start, (hk, lim.Au, lim.Ju, top, ncap[1:], *rcu), unroll=UNROLL)
     wf = jnp.concatenate([w_start[None], wf])
@@ -318,13 +310,13 @@ def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
             [a.reshape(a.shape[0], n), jnp.broadcast_to(b, (b.shape[0], L))], axis=1)
         d_all = fl(jnp.broadcast_to(ch.H[..., None], A.shape), h[:, None])
         A_all, J_all = fl(A, LA), fl(J, LJ)
-        rc = reach_consts(d_all, A_all, J_all, cbrt0_up)  # cbrt(q): q = 0 in empty cells
+        rc = scan_consts(d_all, A_all, J_all)
 
         def step(hist, xs):  # hist[m]: speed at the far node of the chunk of m+1 cells
             Vm, ok, x, A, J, gk, i, ci, ui, da, Aa, Ja, rc = xs
             hs = jnp.broadcast_to(hist[:, None], A.shape)
-            r = reach(jnp.concatenate([hs.reshape(-1), jnp.full((L,), hist[0])]), da, Aa,
-                      Ja, rc, cbrt_exp, 0)
+            r = scan_reach(jnp.concatenate([hs.reshape(-1), jnp.full((L,), hist[0])]), da,
+                           Aa, Ja, rc)
             v = jnp.minimum(r[:n].reshape(A.shape), Vm[:, None]) * (1 - 1e-9)
             good = _admits_u(jax.lax.dynamic_index_in_dim(um, i, 3, False), x, hs, v, A, J)
             v = jnp.where(good, v, jnp.minimum(v, gk))

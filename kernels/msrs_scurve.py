@@ -56,7 +56,7 @@ def reach(w: Array, d: Array, A: Array, J: Array, consts: tuple | None = None,
     consts: ``reach_consts(d, A, J)`` if computed beforehand. Short case: the real root
     of J s^3 + 2 w s - d = 0 by Cardano in the form without cancellation,
     s = q / (u^2 + p/3 + (p / 3u)^2) (q = d / J, p = 2 w / J, u the cube root by
-    ``cbrt``), then ``newton`` Newton steps (the pass scans use cbrt_exp and none: within
+    ``cbrt``), then ``newton`` Newton steps (``scan_reach``: cbrt_exp and none, within
     ~6e-15 of the polished root on 2e6 random cases, one fusion less per step each)."""
     aaj, aa, daj2, daj8, q, qq, cq = reach_consts(d, A, J) if consts is None else consts
     dstar = (2.0 * w + aaj) * A / J
@@ -75,6 +75,18 @@ def reach(w: Array, d: Array, A: Array, J: Array, consts: tuple | None = None,
         s = jnp.maximum(s - f / jnp.maximum(3.0 * J * s * s + 2.0 * w, 1e-300), 0.0)
     ds = J * s * s
     return w + jnp.maximum(jnp.where(d >= dstar, dl, ds), 0.0)
+
+
+def scan_consts(d: Array, A: Array, J: Array) -> tuple[Array, ...]:
+    """``reach_consts`` as the pass scans compute them before their scans (cube root by
+    ``cbrt0_up``: d = 0 in empty cells)."""
+    return reach_consts(d, A, J, cbrt0_up)
+
+
+def scan_reach(w: Array, d: Array, A: Array, J: Array, consts: tuple) -> Array:
+    """``reach`` as the pass scan steps take it: consts from ``scan_consts``, the cube root
+    by ``cbrt_exp``, no Newton steps."""
+    return reach(w, d, A, J, consts, cbrt_exp, 0)
 
 
 def scurve_pos(v0: Array, v1: Array, A: Array, J: Array, U: Array) -> Array:

@@ -68,8 +68,7 @@ def test_reach_and_scurve_against_brentq():
     lg = lambda lo, hi: 10.0 ** rng.uniform(lo, hi, n)  # noqa: E731
     w = np.where(np.arange(n) % 5 == 0, 0.0, lg(-5, 1))
     d, A, J = lg(-6, 1), lg(-2, 1.5), lg(-1, 2.5)
-    fast = np.asarray(KS.reach(w, d, A, J, KS.reach_consts(d, A, J, KS.cbrt0_up),
-                               KS.cbrt_exp, 0))
+    fast = np.asarray(KS.scan_reach(w, d, A, J, KS.scan_consts(d, A, J)))
     ref = np.array([brentq(lambda v, i=i: float(K.scurve_dist(w[i], v, A[i], J[i])) - d[i],
                            w[i], w[i] + 1e4, xtol=1e-300, rtol=1e-15) for i in range(n)])
     np.testing.assert_allclose(fast, ref, rtol=1e-13)
