@@ -55,12 +55,18 @@ Method (branch-free, fixed iteration counts, vmappable over paths of equal P):
    benchmark paths 2.611 % then, 3.874 % exact with the settings of then). The trials
    and these speeds depend on the caps only and are computed before the pass scans; a
    step also takes the original passes' step from the same node, so the speeds are >=
-   the original passes' ones. ``chunk_merge``: on those node speeds (a second run on
-   the original passes' speeds, the faster plan kept, added 0.11 % mean gain for twice
-   the merge work; dropped with the exact admission), a dynamic
-   programme picks the fastest split into single cells (one spline each) and chunks of
-   2..MERGE cells (one spline each, same trials and check; its states come from an
-   associative min-plus scan, the traceback from pointer doubling: log P depth).
+   the original passes' ones, which the same scans also compute. ``chunk_merge``: a
+   dynamic programme picks the fastest split into single cells (one spline each) and
+   chunks of 2..MERGE cells (one spline each, same trials and check; its states come
+   from an associative min-plus scan, the traceback from pointer doubling: log P
+   depth), every node at the chunk passes' speed or at the original passes' one (the
+   switch between them only at nodes where the two are equal). The chunk passes'
+   speeds alone need not have a split: a chunk that set a node speed in the forward
+   pass may start below its speed of then after the backward pass. Until 2026-12-21
+   the merge took them alone and a path without a split kept the original plan; the
+   longer the path the likelier that was (random 20-point paths: 8 of 20 gained
+   nothing, mean gain 1.86 %, now 2.86 %; 50-point paths 0.98 % -> 2.60 %; the 50
+   benchmark paths 2.83 % -> 3.02 %).
    ``rounds`` (default 0) adds greedy merge rounds (``merge_scan``: limits of the
    merged cells at the top speed) with node speeds recomputed on the groups. The result
    is kept only when it fits and is faster than the original plan on the unsplit cells,
@@ -180,9 +186,8 @@ def _original(breaks, cl: CellLimits, stops, w0, lims: tuple, params: MSRSParams
 def _improved(breaks, cl: CellLimits, stops, w0, rounds: int, lims: tuple,
               params: MSRSParams) -> Plan:
     """Improved MSRS on cells cl: the chunk merge (``chunk_merge``) on the node speeds
-    of ``chunk_speeds`` (a single cell need not fit there, and the merge may find no
-    plan), then ``rounds`` greedy rounds; the caller compares the result with the
-    original plan."""
+    of ``chunk_speeds`` and of the original passes, then ``rounds`` greedy rounds; the
+    caller compares the result with the original plan."""
     grid = speed_grid(cl.V)
     tab = speed_table(cl.B, grid, lims, params.cjc)  # (P, K)
     ncap = _node_caps(cl, stops, w0, params)
@@ -209,12 +214,19 @@ def _improved(breaks, cl: CellLimits, stops, w0, rounds: int, lims: tuple,
     up = chunk_tables(tab, cl, inner, True, False, MERGE, lims)
     dn = chunk_tables(tab, cl, inner, False, True, MERGE, lims)
 
-    def run_on(ws):
-        b = _plan_of(ws, cl, breaks, lims, params.cjc, tab, levels=lev)
-        b = b._replace(pk=b.pk._replace(time=jnp.where(b.pk.fits, b.pk.time, BIG)))
-        return _run_plan(b, cl, tab, grid, breaks, ncap, stops, up, dn)
-
-    run = run_on(chunk_speeds(up, dn, grid, ncap, w0, cl.h, lev[1], lev[0]))
+    wc, wo = chunk_speeds(up, dn, grid, ncap, w0, cl.h, lev[1], lev[0])
+    # the single-cell splines c -> c and o -> o (c: the chunk passes' node speeds, o: the
+    # original passes' ones) in one batched peak search; c -> o and o -> c only from nodes
+    # where the two speeds are equal, where they are those splines (peak searches for
+    # all four: mean gain on the 50 benchmark paths 3.091 % instead of 3.020 %, for
+    # +21 % single-path and +27 % batch time instead of +5 % and +20 %)
+    pk = jax.vmap(lambda a, b: best_peak(a, b, cl, lims, params.cjc, levels=lev))(
+        jnp.stack([wc[:-1], wo[:-1]]), jnp.stack([wc[1:], wo[1:]]))
+    pk = pk._replace(time=jnp.where(pk.fits, pk.time, BIG))
+    eq = wc[:-1] == wo[:-1]
+    pk = jax.tree.map(lambda x: x[jnp.asarray([0, 1, 0, 1])], pk)  # cc, co, oc, oo
+    pk = pk._replace(time=pk.time.at[1:3].set(jnp.where(eq, pk.time[1:3], BIG)))
+    run = _run_plan(pk, wc, wo, cl, tab, grid, breaks, ncap, stops, up, dn)
     state = (*run, run[0])
     for _ in range(rounds):  # unrolled: rounds is small and static
         state = one_round(state)
@@ -253,21 +265,26 @@ def _cells(breaks: Array, coefs: Array, lims: tuple, samples: int) -> CellLimits
     return CellLimits(jnp.where(h > 0, speed_cap(B, *lims), BIG), h, B)
 
 
-def _run_plan(orig: Plan, cl: CellLimits, tab: Limits, grid: Array, breaks: Array,
-              ncap: Array, stops: Array, up: Chunks, dn: Chunks):
-    """The plan with the chunks of ``chunk_merge`` merged into single splines."""
-    flags, gtop, gA, gJ, gT, merged = chunk_merge(orig, up, dn, grid)
-    gw, gcl, gtab, glam, gcap, gstop = group_cells(flags, orig.w, cl, tab, breaks, ncap, stops)
+def _run_plan(singles: Peaks, wc: Array, wo: Array, cl: CellLimits, tab: Limits,
+              grid: Array, breaks: Array, ncap: Array, stops: Array, up: Chunks,
+              dn: Chunks):
+    """The plan of ``chunk_merge``: its chunks merged into single splines, each node at
+    the chunk passes' speed wc or the original passes' one wo (P+1,); singles (4, P):
+    the single-cell splines c -> c, c -> o, o -> c, o -> o."""
+    flags, opt, gtop, gA, gJ, gT, merged, var = chunk_merge(wc, singles, up, dn, grid)
+    gw, gcl, gtab, glam, gcap, gstop = group_cells(flags, jnp.where(opt, wo, wc), cl, tab,
+                                                   breaks, ncap, stops)
     G = flags.shape[0]
     fid = jnp.cumsum(flags) - 1
     valid = jnp.arange(G) <= fid[-1]
     fc = jnp.where(valid, jax.ops.segment_min(jnp.arange(G), fid, num_segments=G), 0)
-    sel = lambda x, y: jnp.where(merged, x, y[fc])  # noqa: E731
-    o = orig.pk.lim
-    pk = Peaks(sel(gtop, orig.pk.peak),
+    one = jax.tree.map(lambda x: jnp.take_along_axis(x[:, fc], var[None], 0)[0], singles)
+    sel = lambda x, y: jnp.where(merged, x, y)  # noqa: E731
+    o = one.lim
+    pk = Peaks(sel(gtop, one.peak),
                Limits(sel(gA, o.Au), sel(gJ, o.Ju), sel(gA, o.Ad), sel(gJ, o.Jd)),
-               jnp.where(valid, sel(gT, orig.pk.time), 0.0),
-               jnp.where(merged, True, orig.pk.fits[fc]) | ~valid)
+               jnp.where(valid, sel(gT, one.time), 0.0),
+               jnp.where(merged, True, one.fits) | ~valid)
     return Plan(gw, gcl, glam, pk, jnp.sum(pk.time), jnp.all(pk.fits), gtab), gcap, gstop
 
 

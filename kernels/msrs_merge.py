@@ -6,7 +6,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from jax import Array
-from jaxdex.kernels.msrs_law import Plan
+from jaxdex.kernels.msrs_law import Peaks
 from jaxdex.kernels.msrs_passes import Chunks, admits, cell_consts, shift, trials
 from jaxdex.kernels.msrs_profile import BIG, UNROLL, CellLimits, Limits, table_lookup
 from jaxdex.kernels.msrs_scurve import scurve_dist, scurve_time
@@ -81,60 +81,85 @@ def group_cells(flags: Array, w: Array, cl: CellLimits, tab: Limits, lam: Array,
     return gw, CellLimits(V, h, cl.B), gtab, glam, gcap, gstop
 
 
-def _best_split(T: Array) -> Array:
-    """Fastest split of P cells into chunks: T (P, M) time of the chunk of m+1 cells
-    ending at cell i -> choice (P,), the size - 1 of the last chunk of the best split of
-    cells 0..i. The DP state s_i = (best time up to node i, i-1, .., i-M+1) evolves by
-    min-plus products with (M, M) matrices, so the states come from an associative scan
-    (log P depth instead of P sequential steps)."""
+def _best_split(T: Array, To: Array, Tco: Array, Toc: Array) -> tuple[Array, Array]:
+    """Fastest split of P cells into pieces, each node at one of two speeds (option c:
+    the chunk passes', option o: the original passes'): chunks of 1..M cells between
+    c nodes, T (P, M) time of the chunk of m+1 cells ending at cell i; single cells
+    o -> o, c -> o, o -> c, To, Tco, Toc (P,). Returns the predecessor of each state
+    of node i+1: pc (P,) in 0..M (m < M: the chunk of m+1 cells from c at node i-m; M:
+    from o at node i), po (P,) (0: from o at node i, 1: from c). The DP state s_i = (c
+    times at nodes i, i-1, .., i-M+1, o time at node i) evolves by min-plus products
+    with (M+1, M+1) matrices, so the states come from an associative scan (log P depth
+    instead of P sequential steps)."""
     P, M = T.shape
     inf = jnp.asarray(jnp.inf, T.dtype)
-    shift = jnp.where(jnp.arange(M)[:, None] == jnp.arange(M)[None, :] + 1, 0.0, inf)
-    mats = jnp.broadcast_to(shift, (P, M, M)).at[:, 0, :].set(T)  # s_{i+1} = mats_i (x) s_i
+    r, c = jnp.arange(M + 1)[:, None], jnp.arange(M + 1)[None, :]
+    shift_ = jnp.where((r == c + 1) & (r < M), 0.0, inf)
+    mats = jnp.broadcast_to(shift_, (P, M + 1, M + 1))
+    row0 = jnp.concatenate([T, Toc[:, None]], axis=1)  # c at node i+1
+    rowo = jnp.full((P, M + 1), inf, T.dtype).at[:, 0].set(Tco).at[:, M].set(To)
+    mats = mats.at[:, 0, :].set(row0).at[:, M, :].set(rowo)  # s_{i+1} = mats_i (x) s_i
 
     def mul(a, b):  # b after a: (b (x) a)[r, c] = min_k b[r, k] + a[k, c]
         return jnp.min(b[..., :, :, None] + a[..., None, :, :], axis=-2)
 
-    pre = jax.lax.associative_scan(mul, mats)  # (P, M, M): s_{i+1} = pre_i (x) s_0
-    s0 = jnp.full((M,), inf, T.dtype).at[0].set(0.0)
-    states = jnp.concatenate([s0[None], jnp.min(pre[:-1] + s0, axis=-1)])  # (P, M): s_i
-    return jnp.argmin(states + T, axis=-1)
+    pre = jax.lax.associative_scan(mul, mats)  # (P, M+1, M+1): s_{i+1} = pre_i (x) s_0
+    s0 = jnp.full((M + 1,), inf, T.dtype).at[0].set(0.0).at[M].set(0.0)
+    states = jnp.concatenate([s0[None], jnp.min(pre[:-1] + s0, axis=-1)])  # (P, M+1): s_i
+    pc = jnp.argmin(states + row0, axis=-1)
+    po = jnp.argmin(jnp.stack([states[:, M] + To, states[:, 0] + Tco], axis=-1), axis=-1)
+    last = jnp.min(pre[-1] + s0, axis=-1)  # s_P
+    return pc, po, last[M] < last[0]
 
 
-def _chunk_starts(choice: Array) -> Array:
-    """Traceback of ``_best_split``: first-cell flags (P,) of the chunks of the best split
-    of all P cells, by pointer doubling (log P gathers instead of a reverse scan)."""
-    P = choice.shape[0]
+def _chunk_starts(pc: Array, po: Array, end_o: Array, M: int) -> tuple[Array, Array]:
+    """Traceback of ``_best_split``: first-cell flags (P,) of the pieces of the best
+    split of all P cells and the option of each node (P+1,) bool (True: o; meaningful
+    where a piece starts or ends), by pointer doubling over the 2 (P+1) states (log P
+    gathers instead of a reverse walk). end_o: the best split ends at o."""
+    P = pc.shape[0]
     ar = jnp.arange(P)
-    nx = jnp.concatenate([jnp.zeros((1,), ar.dtype), ar - choice])  # node e -> e - size
+    # state 2 n + opt (opt 1: o) -> its predecessor state; node 0's states are roots
+    pred_c = jnp.where(pc < M, 2 * (ar - jnp.minimum(pc, M - 1)), 2 * ar + 1)
+    pred_o = jnp.where(po == 0, 2 * ar + 1, 2 * ar)
+    nx = jnp.concatenate([jnp.zeros((2,), ar.dtype),
+                          jnp.stack([pred_c, pred_o], axis=1).reshape(-1)])
     L = max(1, int(P).bit_length())
     tabs = [nx]
     for _ in range(L - 1):
         tabs.append(tabs[-1][tabs[-1]])
     n = jnp.arange(1, P + 1)
-    x = jnp.full((P,), P, ar.dtype)
-    for k, t in enumerate(tabs):  # x = nx^n (P), the first cells of the chunks
+    x0 = 2 * P + end_o.astype(ar.dtype)
+    x = jnp.full((P,), x0)
+    for k, t in enumerate(tabs):  # x = nx^n (x0), n = 1..P: the states on the way back
         x = jnp.where((n >> k) & 1, t[x], x)
-    return jnp.zeros((P + 1,), bool).at[x].set(True)[:P]
+    on = jnp.zeros((2 * P + 2,), bool).at[x].set(True).at[x0].set(True).reshape(P + 1, 2)
+    return (on[:, 0] | on[:, 1])[:P], on[:, 1]
 
 
-def chunk_merge(base: Plan, up: Chunks, dn: Chunks, grid: Array):
-    """Improved MSRS: merge chunks of consecutive splines of a plan into one spline.
+def chunk_merge(w: Array, singles: Peaks, up: Chunks, dn: Chunks, grid: Array):
+    """Improved MSRS: merge chunks of consecutive cells into one spline.
 
     A chunk (cells f..i, 2 <= size <= M, no stop inside) gets one spline from w_f to
-    w_{i+1}, accelerating (decelerating) at once and cruising at its top speed, so the
-    path acceleration no longer returns to zero at the nodes inside it. Trial limits
-    (A, J): the smallest of the chunk's cells at a table level (``trials``); valid when
-    every cell keeps its *own* limits at the speeds it sees (``admits``; decelerating
-    chunks are checked time-reversed). A dynamic programme (``_best_split``, an
-    associative min-plus scan; traceback ``_chunk_starts``) then splits the path into
-    single cells (the plan's splines, time BIG where they do not fit) and valid chunks
-    with the least total time. up, dn: ``chunk_tables`` tables (accelerating
-    chunks ending at each cell, decelerating ones starting there). Returns new-group
-    flags (P,) and per group slot: peak, limits, time, merged (bool).
+    w_{i+1} (w (P+1,): the chunk passes' node speeds), accelerating (decelerating) at
+    once and cruising at its top speed, so the path acceleration no longer returns to
+    zero at the nodes inside it. Trial limits (A, J): the smallest of the chunk's cells
+    at a table level (``trials``); valid when every cell keeps its *own* limits at the
+    speeds it sees (``admits``; decelerating chunks are checked time-reversed). A
+    dynamic programme (``_best_split``, an associative min-plus scan; traceback
+    ``_chunk_starts``) then splits the path into valid chunks and single cells with the
+    least total time, every node at the chunk passes' speed or at the original passes'
+    one: singles (4, P), the single-cell splines c -> c, c -> o, o -> c, o -> o (time BIG
+    where they do not fit). The chunk passes' speeds need not have a split (a chunk that
+    set a node speed in the forward pass may start below its speed of then after the
+    backward pass); the original passes' ones always do, so on a long path the improved
+    plan falls back to them only around such places, not everywhere. up, dn:
+    ``chunk_tables`` tables (accelerating chunks ending at each cell, decelerating ones
+    starting there). Returns new-group flags (P,), node options (P+1,) (True: the
+    original passes' speed) and per group slot: peak, limits, time, merged (bool) and
+    the single-cell variant (index into singles).
     """
     P, M = up.H.shape
-    w = base.w
     ar = jnp.arange(P)
     # f = max(i - m, 0): the first cell of the chunk of m+1 cells ending at i (static
     # slices, not gathers); g: the decelerating chunks (starting at f) ending at i
@@ -164,17 +189,19 @@ def chunk_merge(base: Plan, up: Chunks, dn: Chunks, grid: Array):
     T = jnp.where(ok & (dist <= md) & c2(up.ok), T, BIG)  # (M, T, P)
     kb = jnp.argmin(T, axis=1)[:, None, :]  # (M, 1, P)
     take = lambda a: jnp.take_along_axis(a, kb, 1)[:, 0].T  # noqa: E731  (P, M)
-    Tm = take(T).at[:, 0].set(base.pk.time)  # (P, M): chunk of size m+1 ends at i
-    topm = top.at[:, 0].set(base.pk.peak)
-    Am, Jm = take(At).at[:, 0].set(base.pk.lim.Au), take(Jt).at[:, 0].set(base.pk.lim.Ju)
+    one = jax.tree.map(lambda x: x[0], singles)  # c -> c
+    Tm = take(T).at[:, 0].set(one.time)  # (P, M): chunk of size m+1 ends at i
+    topm = top.at[:, 0].set(one.peak)
+    Am, Jm = take(At).at[:, 0].set(one.lim.Au), take(Jt).at[:, 0].set(one.lim.Ju)
 
-    choice = _best_split(Tm)  # (P,) chunk size - 1 ending at i
-    start = _chunk_starts(choice)
-    # per group slot: the chunk that starts there ends at the next start - 1
+    pc, po, end_o = _best_split(Tm, singles.time[3], singles.time[1], singles.time[2])
+    start, opt = _chunk_starts(pc, po, end_o, M)
+    # per group slot: the piece that starts there ends at the next start - 1
     gid = jnp.cumsum(start) - 1
-    last = jax.ops.segment_max(ar, gid, num_segments=P)
     valid = ar <= gid[-1]
-    last = jnp.where(valid, last, 0)
-    mi = choice[last]
+    last = jnp.where(valid, jax.ops.segment_max(ar, gid, num_segments=P), 0)
+    first = jnp.where(valid, jax.ops.segment_min(ar, gid, num_segments=P), 0)
+    mi = jnp.clip(last - first, 0, M - 1)
     pick = lambda x: jnp.take_along_axis(x[last], mi[:, None], 1)[:, 0]  # noqa: E731
-    return start, pick(topm), pick(Am), pick(Jm), pick(Tm), (mi > 0) & valid
+    var = 2 * opt[first].astype(mi.dtype) + opt[first + 1]
+    return (start, opt, pick(topm), pick(Am), pick(Jm), pick(Tm), (mi > 0) & valid, var)

@@ -280,7 +280,7 @@ def admits(cells: tuple, x: Array, grid: Array, v0: Array, v1: Array, A: Array,
 
 
 def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
-                 h: Array, lim: Limits, top: Array) -> Array:
+                 h: Array, lim: Limits, top: Array) -> tuple[Array, Array]:
     """Node speeds (P+1,) of passes whose steps may span 1..M cells with one S-curve
     (zero path acceleration only at its ends, not at the nodes it crosses).
 
@@ -292,45 +292,51 @@ def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
     (``admits``), and at least the step of the original passes (``pass_step``: h (P,),
     lim, top (P, K) the limits of each cell at its speed levels) from the same node, so
     the result is >= the original passes' speeds node by node; the forward passes are
-    capped by ncap, the backward ones by their forward ones."""
+    capped by ncap, the backward ones by their forward ones. Returns the node speeds and
+    those of the original passes (``node_speeds(h, lim, top, ncap, w0)``, to the bit),
+    both (P+1,): the scans carry them too, as more lanes of the same reach call (the
+    chunk merge falls back to them where the chunk passes' speeds have no plan)."""
     M = up.H.shape[1]
 
-    def passes(ch, cap, start, LA, LJ, reverse):
+    def passes(ch, cap, start, LA, LJ, reverse, ocap):
         # trials and admitted speeds depend on the caps only: computed for all cells
         # before the scan, which keeps only the speed-dependent part
         A, J, k = trials(ch.A, ch.J, grid, jnp.minimum(cap[:, None], ch.Vm))  # (P, M, T)
         um = _umax(chunk_cells(ch), grid, A, J, k, ch.amax, ch.jmax)  # (M, T, Mj, P)
 
-        # one reach call per step for the chunks (M, T) and the pass step (L,), its
-        # speed-independent parts computed here (fewer ops per scan step: single-path
-        # latency is per-op overhead)
+        # one reach call per step for the chunks (M, T), the pass step (L,) and the
+        # original passes' step (L,), its speed-independent parts computed here (fewer
+        # ops per scan step: single-path latency is per-op overhead)
         T_, L = A.shape[-1], LA.shape[-1]
         n = M * T_
         fl = lambda a, b: jnp.concatenate(  # noqa: E731
-            [a.reshape(a.shape[0], n), jnp.broadcast_to(b, (b.shape[0], L))], axis=1)
+            [a.reshape(a.shape[0], n)] + [jnp.broadcast_to(b, (b.shape[0], L))] * 2, axis=1)
         d_all = fl(jnp.broadcast_to(ch.H[..., None], A.shape), h[:, None])
         A_all, J_all = fl(A, LA), fl(J, LJ)
         rc = scan_consts(d_all, A_all, J_all)
 
-        def step(hist, xs):  # hist[m]: speed at the far node of the chunk of m+1 cells
-            Vm, ok, x, A, J, gk, i, ci, ui, da, Aa, Ja, rc = xs
+        def step(carry, xs):  # hist[m]: speed at the far node of the chunk of m+1 cells
+            hist, wo = carry
+            Vm, ok, x, A, J, gk, i, ci, oi, ui, da, Aa, Ja, rc = xs
             hs = jnp.broadcast_to(hist[:, None], A.shape)
-            r = scan_reach(jnp.concatenate([hs.reshape(-1), jnp.full((L,), hist[0])]), da,
-                           Aa, Ja, rc)
+            r = scan_reach(jnp.concatenate([hs.reshape(-1), jnp.full((L,), hist[0]),
+                                            jnp.full((L,), wo)]), da, Aa, Ja, rc)
             v = jnp.minimum(r[:n].reshape(A.shape), Vm[:, None]) * (1 - 1e-9)
             good = _admits_u(jax.lax.dynamic_index_in_dim(um, i, 3, False), x, hs, v, A, J)
             v = jnp.where(good, v, jnp.minimum(v, gk))
-            bi = jnp.max(jnp.minimum(ui, r[n:]))  # pass_step(hist[0], .., BIG)
+            bi = jnp.max(jnp.minimum(ui, r[n:n + L]))  # pass_step(hist[0], .., BIG)
             wn = jnp.minimum(ci, jnp.maximum(bi, jnp.max(jnp.where(ok[:, None], v, 0.0))))
-            return jnp.concatenate([wn[None], hist[:-1]]), wn
+            won = jnp.minimum(oi, jnp.max(jnp.minimum(ui, r[n + L:])))  # pass_step(wo, ..)
+            return (jnp.concatenate([wn[None], hist[:-1]]), won), (wn, won)
 
         h0 = jnp.zeros((M,), h.dtype).at[0].set(start)
-        xs = (ch.Vm, ch.ok, ch.x, A, J, grid[k], jnp.arange(A.shape[0]), cap, top, d_all,
-              A_all, J_all, rc)
-        return jax.lax.scan(step, h0, xs, reverse=reverse, unroll=UNROLL)[1]
+        xs = (ch.Vm, ch.ok, ch.x, A, J, grid[k], jnp.arange(A.shape[0]), cap, ocap, top,
+              d_all, A_all, J_all, rc)
+        return jax.lax.scan(step, (h0, start), xs, reverse=reverse, unroll=UNROLL)[1]
 
     ws = jnp.minimum(w0, ncap[0])
-    wf = jnp.concatenate([ws[None], passes(up, ncap[1:], ws, lim.Au, lim.Ju, False)])
+    wf, of = passes(up, ncap[1:], ws, lim.Au, lim.Ju, False, ncap[1:])
+    wf, of = (jnp.concatenate([ws[None], x]) for x in (wf, of))
     end = jnp.zeros((1,), h.dtype)
-    wb = passes(dn, wf[:-1], end[0], lim.Ad, lim.Jd, True)
-    return jnp.concatenate([wb, end])
+    wb, ob = passes(dn, wf[:-1], end[0], lim.Ad, lim.Jd, True, of[:-1])
+    return jnp.concatenate([wb, end]), jnp.concatenate([ob, end])

@@ -463,30 +463,47 @@ def test_every_spline_ends_on_its_node(mode):
 
 def test_chunk_split_dp_and_traceback_match_sequential():
     """The associative min-plus scan and the pointer-doubling traceback of the chunk
-    merge against the plain sequential DP and reverse walk."""
+    merge (two speed options per node: c chunks of 1..M cells, o -> o, c -> o, o -> c
+    single cells) against the plain sequential DP and reverse walk."""
     from jaxdex.kernels import msrs_merge as KM
 
     rng = np.random.default_rng(0)
-    for P, M in ((1, 4), (13, 4), (40, 3)):
+    for P, M in ((1, 4), (13, 4), (40, 3), (60, 4)):
         T = rng.uniform(0.1, 1.0, size=(P, M))
         T[rng.uniform(size=(P, M)) < 0.3] = K.BIG  # chunks that do not fit
-        T[:, 0] = np.minimum(T[:, 0], 2.0)  # single cells always fit
-        best = np.full(P + 1, np.inf)
-        best[0] = 0.0
-        choice = np.zeros(P, int)
+        To, Tco, Toc = (rng.uniform(0.1, 1.0, size=P) for _ in range(3))
+        for x in (T[:, 0], Tco, Toc):  # c nodes without a way in or out
+            x[rng.uniform(size=P) < 0.4] = K.BIG
+        C, O = np.full(P + 1, np.inf), np.full(P + 1, np.inf)
+        C[0] = O[0] = 0.0
+        pc, po = np.zeros(P, int), np.zeros(P, int)
         for i in range(P):
-            tot = [best[i - m] + T[i, m] if i - m >= 0 else np.inf for m in range(M)]
-            choice[i] = int(np.argmin(tot))
-            best[i + 1] = tot[choice[i]]
-        start = np.zeros(P, bool)
-        e = P - 1
-        while e >= 0:
-            s = e - choice[e]
-            start[s] = True
-            e = s - 1
-        got = np.asarray(KM._best_split(np.asarray(T)))
-        np.testing.assert_array_equal(got, choice)
-        np.testing.assert_array_equal(np.asarray(KM._chunk_starts(got)), start)
+            tot = [C[i - m] + T[i, m] if i - m >= 0 else np.inf for m in range(M)]
+            tot.append(O[i] + Toc[i])
+            pc[i] = int(np.argmin(tot))
+            C[i + 1] = tot[pc[i]]
+            to = [O[i] + To[i], C[i] + Tco[i]]
+            po[i] = int(np.argmin(to))
+            O[i + 1] = to[po[i]]
+        start, opt = np.zeros(P, bool), np.zeros(P + 1, bool)
+        n, o = P, O[P] < C[P]
+        opt[P] = o
+        while n > 0:  # walk back: the piece that ends at node n in option o
+            if o:
+                n, o = n - 1, po[n - 1] == 0
+            elif pc[n - 1] < M:
+                n, o = n - 1 - pc[n - 1], False
+            else:
+                n, o = n - 1, True
+            start[n], opt[n] = True, o
+        gpc, gpo, gend = KM._best_split(*(np.asarray(x) for x in (T, To, Tco, Toc)))
+        np.testing.assert_array_equal(np.asarray(gpc), pc)
+        np.testing.assert_array_equal(np.asarray(gpo), po)
+        assert bool(gend) == (O[P] < C[P])
+        gs, gopt = KM._chunk_starts(gpc, gpo, gend, M)
+        np.testing.assert_array_equal(np.asarray(gs), start)
+        on = np.concatenate([start, [True]])
+        np.testing.assert_array_equal(np.asarray(gopt)[on][1:], opt[on][1:])
 
 
 def test_chunk_speeds_at_least_the_original_passes():
@@ -514,12 +531,26 @@ def test_chunk_speeds_at_least_the_original_passes():
         up = K.chunk_tables(tab, cl, inner, True, False, K.MERGE, lims)
         dn = K.chunk_tables(tab, cl, inner, False, True, K.MERGE, lims)
         return (K.node_speeds(cl.h, L, U, ncap, w0),
-                K.chunk_speeds(up, dn, grid, ncap, w0, cl.h, L, U))
+                *K.chunk_speeds(up, dn, grid, ncap, w0, cl.h, L, U))
 
     with jax.enable_x64(True):
-        w, ws = jax.tree.map(np.asarray, jax.jit(both)(b, c, st))
+        w, ws, wo = jax.tree.map(np.asarray, jax.jit(both)(b, c, st))
     assert np.all(ws >= w * (1 - 1e-12))
     assert np.any(ws > w * (1 + 1e-6))
+    np.testing.assert_array_equal(wo, w)  # the original passes, carried by the same scans
+
+
+def test_improved_falls_back_locally_where_chunk_speeds_have_no_plan():
+    """Benchmark path 22: the chunk passes' node speeds have no split into chunks and
+    single cells (a forward chunk starts below its speed of then after the backward
+    pass). Until 2026-12-21 improved then kept the original plan (0 % gain; 8 of 20
+    random 20-point paths and 13 of 20 50-point ones gained nothing); now the merge takes
+    the original passes' speeds around such places only."""
+    pl = cubic_spline(random_spline(22))
+    o, i = (msrs.plan(pl, V6, A6, J6, mode=m) for m in ("original", "improved"))
+    assert i.duration < o.duration * (1 - 0.03)
+    *_, rv, ra, rj = limit_ratios(i)
+    assert max(rv, ra, rj) <= 1.001
 
 
 def test_max_ratio_property_matches_1khz_sampling():
