@@ -303,6 +303,17 @@ def main(argv=None) -> int:
     row("improved_gain_min", "improved_vs_original", gain.min(), "%", n_paths, "must be >= 0")
     row("improved_gain_max", "improved_vs_original", gain.max(), "%", n_paths)
     row("toppra_runtime_median", "2001_gridpoints", 1e3 * np.median(topp_rt), "ms", n_paths)
+    # longer paths of the same generator: the gain must not fade with the path length
+    # (until 2026-12-21 the chunk merge fell back to the original plan for a whole path)
+    n_long = 5 if args.quick else 20
+    for n_pts in (20, 50):
+        lp = [cubic_spline(gen_path(s, n=n_pts)) for s in range(n_long)]
+        dl, _, il = msrs.plan_batch(lp, V6, A6, J6, mode="improved")
+        gl = 100 * (1 - dl / il.time_original)
+        row("improved_gain_mean", f"{n_pts}pt_paths", gl.mean(), "%", n_long,
+            f"seeds 0-{n_long - 1}, n={n_pts}")
+        row("improved_gain_min", f"{n_pts}pt_paths", gl.min(), "%", n_long,
+            "must be >= 0")
     # the price of jerk split: with jmax x 1000 (jerk almost free) what is left of the
     # ratio comes from the cells (limits constant on a cell) and the spline structure
     for m in msrs.MODES:
@@ -449,6 +460,8 @@ def main(argv=None) -> int:
          val[("improved_gain_min", "improved_vs_original")], None),
         ("improved vs original, mean gain %", ">= 2",
          val[("improved_gain_mean", "improved_vs_original")], None),
+        ("same, 20-point / 50-point paths (20 each), mean gain %", ">= 2",
+         min(val[("improved_gain_mean", f"{n}pt_paths")] for n in (20, 50)), None),
         ("20-point path, kernel median ms (improved)", "<= 1",
          val[("plan_20pt_kernel_median", "improved")], 1.0),
         ("20-point path, plan() median ms (improved)", "<= 1",
