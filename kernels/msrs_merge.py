@@ -81,13 +81,14 @@ def group_cells(flags: Array, w: Array, cl: CellLimits, tab: Limits, lam: Array,
     return gw, CellLimits(V, h, cl.B), gtab, glam, gcap, gstop
 
 
-def _best_split(T: Array, To: Array, Tco: Array, Toc: Array) -> tuple[Array, Array]:
+def _best_split(T: Array, To: Array, Tco: Array, Toc: Array) -> tuple[Array, Array, Array]:
     """Fastest split of P cells into pieces, each node at one of two speeds (option c:
     the chunk passes', option o: the original passes'): chunks of 1..M cells between
     c nodes, T (P, M) time of the chunk of m+1 cells ending at cell i; single cells
     o -> o, c -> o, o -> c, To, Tco, Toc (P,). Returns the predecessor of each state
     of node i+1: pc (P,) in 0..M (m < M: the chunk of m+1 cells from c at node i-m; M:
-    from o at node i), po (P,) (0: from o at node i, 1: from c). The DP state s_i = (c
+    from o at node i), po (P,) (0: from o at node i, 1: from c), and whether the best
+    split ends at o (node P). The DP state s_i = (c
     times at nodes i, i-1, .., i-M+1, o time at node i) evolves by min-plus products
     with (M+1, M+1) matrices, so the states come from an associative scan (log P depth
     instead of P sequential steps)."""
@@ -152,8 +153,9 @@ def chunk_merge(w: Array, singles: Peaks, up: Chunks, dn: Chunks, grid: Array):
     one: singles (4, P), the single-cell splines c -> c, c -> o, o -> c, o -> o (time BIG
     where they do not fit). The chunk passes' speeds need not have a split (a chunk that
     set a node speed in the forward pass may start below its speed of then after the
-    backward pass); the original passes' ones always do, so on a long path the improved
-    plan falls back to them only around such places, not everywhere. up, dn:
+    backward pass); the original passes' ones have one of single cells (where the
+    original plan on these cells fits), so on a long path the improved plan falls back
+    to them only around such places, not everywhere. up, dn:
     ``chunk_tables`` tables (accelerating chunks ending at each cell, decelerating ones
     starting there). Returns new-group flags (P,), node options (P+1,) (True: the
     original passes' speed) and per group slot: peak, limits, time, merged (bool) and
@@ -189,10 +191,8 @@ def chunk_merge(w: Array, singles: Peaks, up: Chunks, dn: Chunks, grid: Array):
     T = jnp.where(ok & (dist <= md) & c2(up.ok), T, BIG)  # (M, T, P)
     kb = jnp.argmin(T, axis=1)[:, None, :]  # (M, 1, P)
     take = lambda a: jnp.take_along_axis(a, kb, 1)[:, 0].T  # noqa: E731  (P, M)
-    one = jax.tree.map(lambda x: x[0], singles)  # c -> c
-    Tm = take(T).at[:, 0].set(one.time)  # (P, M): chunk of size m+1 ends at i
-    topm = top.at[:, 0].set(one.peak)
-    Am, Jm = take(At).at[:, 0].set(one.lim.Au), take(Jt).at[:, 0].set(one.lim.Ju)
+    Tm = take(T).at[:, 0].set(singles.time[0])  # (P, M): chunk of size m+1 ends at i
+    Am, Jm = take(At), take(Jt)  # (size 1: the caller takes singles)
 
     pc, po, end_o = _best_split(Tm, singles.time[3], singles.time[1], singles.time[2])
     start, opt = _chunk_starts(pc, po, end_o, M)
@@ -204,4 +204,4 @@ def chunk_merge(w: Array, singles: Peaks, up: Chunks, dn: Chunks, grid: Array):
     mi = jnp.clip(last - first, 0, M - 1)
     pick = lambda x: jnp.take_along_axis(x[last], mi[:, None], 1)[:, 0]  # noqa: E731
     var = 2 * opt[first].astype(mi.dtype) + opt[first + 1]
-    return (start, opt, pick(topm), pick(Am), pick(Jm), pick(Tm), (mi > 0) & valid, var)
+    return (start, opt, pick(top), pick(Am), pick(Jm), pick(Tm), (mi > 0) & valid, var)
