@@ -216,16 +216,14 @@ def _improved(breaks, cl: CellLimits, stops, w0, rounds: int, lims: tuple,
 
     wc, wo = chunk_speeds(up, dn, grid, ncap, w0, cl.h, lev[1], lev[0])
     # the single-cell splines c -> c and o -> o (c: the chunk passes' node speeds, o: the
-    # original passes' ones) in one batched peak search; c -> o and o -> c only from nodes
-    # where the two speeds are equal, where they are those splines (peak searches for
-    # all four: mean gain on the 50 benchmark paths 3.091 % instead of 3.020 %, for
-    # +21 % single-path and +27 % batch time instead of +5 % and +20 %)
+    # original passes' ones) in one batched peak search; the merge switches between c and
+    # o only at nodes where the two speeds are equal, where these are the splines of the
+    # switch (peak searches for switches between unequal speeds as well: mean gain on the
+    # 50 benchmark paths 3.091 % instead of 3.020 %, for +21 % single-path and +27 % batch
+    # time instead of +5 % and +20 %)
     pk = jax.vmap(lambda a, b: best_peak(a, b, cl, lims, params.cjc, levels=lev))(
         jnp.stack([wc[:-1], wo[:-1]]), jnp.stack([wc[1:], wo[1:]]))
     pk = pk._replace(time=jnp.where(pk.fits, pk.time, BIG))
-    eq = wc[:-1] == wo[:-1]
-    pk = jax.tree.map(lambda x: x[jnp.asarray([0, 1, 0, 1])], pk)  # cc, co, oc, oo
-    pk = pk._replace(time=pk.time.at[1:3].set(jnp.where(eq, pk.time[1:3], BIG)))
     run = _run_plan(pk, wc, wo, cl, tab, grid, breaks, ncap, stops, up, dn)
     state = (*run, run[0])
     for _ in range(rounds):  # unrolled: rounds is small and static
@@ -269,16 +267,16 @@ def _run_plan(singles: Peaks, wc: Array, wo: Array, cl: CellLimits, tab: Limits,
               grid: Array, breaks: Array, ncap: Array, stops: Array, up: Chunks,
               dn: Chunks):
     """The plan of ``chunk_merge``: its chunks merged into single splines, each node at
-    the chunk passes' speed wc or the original passes' one wo (P+1,); singles (4, P):
-    the single-cell splines c -> c, c -> o, o -> c, o -> o."""
-    flags, opt, gtop, gA, gJ, gT, merged, var = chunk_merge(wc, singles, up, dn, grid)
+    the chunk passes' speed wc or the original passes' one wo (P+1,); singles (2, P):
+    the single-cell splines c -> c and o -> o."""
+    flags, opt, gtop, gA, gJ, gT, merged, end = chunk_merge(wc, wo, singles, up, dn, grid)
     gw, gcl, gtab, glam, gcap, gstop = group_cells(flags, jnp.where(opt, wo, wc), cl, tab,
                                                    breaks, ncap, stops)
     G = flags.shape[0]
     fid = jnp.cumsum(flags) - 1
     valid = jnp.arange(G) <= fid[-1]
     fc = jnp.where(valid, jax.ops.segment_min(jnp.arange(G), fid, num_segments=G), 0)
-    one = jax.tree.map(lambda x: jnp.take_along_axis(x[:, fc], var[None], 0)[0], singles)
+    one = jax.tree.map(lambda x: jnp.take_along_axis(x[:, fc], end[None], 0)[0], singles)
     sel = lambda x, y: jnp.where(merged, x, y)  # noqa: E731
     o = one.lim
     pk = Peaks(sel(gtop, one.peak),

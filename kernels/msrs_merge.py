@@ -138,7 +138,8 @@ def _chunk_starts(pc: Array, po: Array, end_o: Array, M: int) -> tuple[Array, Ar
     return (on[:, 0] | on[:, 1])[:P], on[:, 1]
 
 
-def chunk_merge(w: Array, singles: Peaks, up: Chunks, dn: Chunks, grid: Array):
+def chunk_merge(w: Array, wo: Array, singles: Peaks, up: Chunks, dn: Chunks,
+                grid: Array):
     """Improved MSRS: merge chunks of consecutive cells into one spline.
 
     A chunk (cells f..i, 2 <= size <= M, no stop inside) gets one spline from w_f to
@@ -150,8 +151,10 @@ def chunk_merge(w: Array, singles: Peaks, up: Chunks, dn: Chunks, grid: Array):
     dynamic programme (``_best_split``, an associative min-plus scan; traceback
     ``_chunk_starts``) then splits the path into valid chunks and single cells with the
     least total time, every node at the chunk passes' speed or at the original passes'
-    one: singles (4, P), the single-cell splines c -> c, c -> o, o -> c, o -> o (time BIG
-    where they do not fit). The chunk passes' speeds need not have a split (a chunk that
+    one (wo (P+1,)): singles (2, P), the single-cell splines c -> c and o -> o (time BIG
+    where they do not fit); a single cell switches between c and o only from a node
+    where the two speeds are equal, so its spline is the one of the option at its end.
+    The chunk passes' speeds need not have a split (a chunk that
     set a node speed in the forward pass may start below its speed of then after the
     backward pass); the original passes' ones have one of single cells (where the
     original plan on these cells fits), so on a long path the improved plan falls back
@@ -159,7 +162,8 @@ def chunk_merge(w: Array, singles: Peaks, up: Chunks, dn: Chunks, grid: Array):
     ``chunk_tables`` tables (accelerating chunks ending at each cell, decelerating ones
     starting there). Returns new-group flags (P,), node options (P+1,) (True: the
     original passes' speed) and per group slot: peak, limits, time, merged (bool) and
-    the single-cell variant (index into singles).
+    the option at the end of its first cell (int; a group of one cell: its spline is
+    singles[that]).
     """
     P, M = up.H.shape
     ar = jnp.arange(P)
@@ -191,10 +195,12 @@ def chunk_merge(w: Array, singles: Peaks, up: Chunks, dn: Chunks, grid: Array):
     T = jnp.where(ok & (dist <= md) & c2(up.ok), T, BIG)  # (M, T, P)
     kb = jnp.argmin(T, axis=1)[:, None, :]  # (M, 1, P)
     take = lambda a: jnp.take_along_axis(a, kb, 1)[:, 0].T  # noqa: E731  (P, M)
-    Tm = take(T).at[:, 0].set(singles.time[0])  # (P, M): chunk of size m+1 ends at i
+    Tc, To = singles.time
+    Tm = take(T).at[:, 0].set(Tc)  # (P, M): chunk of size m+1 ends at i
     Am, Jm = take(At), take(Jt)  # (size 1: the caller takes singles)
 
-    pc, po, end_o = _best_split(Tm, singles.time[3], singles.time[1], singles.time[2])
+    eq = w[:-1] == wo[:-1]
+    pc, po, end_o = _best_split(Tm, To, jnp.where(eq, To, BIG), jnp.where(eq, Tc, BIG))
     start, opt = _chunk_starts(pc, po, end_o, M)
     # per group slot: the piece that starts there ends at the next start - 1
     gid = jnp.cumsum(start) - 1
@@ -203,5 +209,5 @@ def chunk_merge(w: Array, singles: Peaks, up: Chunks, dn: Chunks, grid: Array):
     first = jnp.where(valid, jax.ops.segment_min(ar, gid, num_segments=P), 0)
     mi = jnp.clip(last - first, 0, M - 1)
     pick = lambda x: jnp.take_along_axis(x[last], mi[:, None], 1)[:, 0]  # noqa: E731
-    var = 2 * opt[first].astype(mi.dtype) + opt[first + 1]
-    return (start, opt, pick(top), pick(Am), pick(Jm), pick(Tm), (mi > 0) & valid, var)
+    end = opt[first + 1].astype(mi.dtype)
+    return (start, opt, pick(top), pick(Am), pick(Jm), pick(Tm), (mi > 0) & valid, end)
