@@ -15,12 +15,18 @@ from jaxdex.kernels.msrs_scurve import cbrt_up, scan_consts, scan_reach, scurve_
 LEVELS = (1.0, 0.95, 0.9, 0.85, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1)
 
 
+def best_level(U: Array, r: Array) -> Array:
+    """The speed of a pass step before its cap: max_k min(U_k, r_k), r (..., K) the reach
+    with the limits of level k, valid up to U_k."""
+    return jnp.max(jnp.minimum(U, r), axis=-1)
+
+
 def pass_step(w: Array, h: Array, A: Array, J: Array, U: Array, cap: Array,
               consts: tuple) -> Array:
     """One step of the node passes: the speed (capped by cap) reached from w over a cell
     of length h (K,), the best of min(U_k, reach with the limits A_k, J_k valid up to
-    U_k); consts: ``scan_consts(h, A, J)`` (computed before the scan)."""
-    return jnp.minimum(cap, jnp.max(jnp.minimum(U, scan_reach(w, h, A, J, consts)), axis=-1))
+    U_k) (``best_level``); consts: ``scan_consts(h, A, J)`` (computed before the scan)."""
+    return jnp.minimum(cap, best_level(U, scan_reach(w, h, A, J, consts)))
 
 
 def node_speeds(h: Array, lim: Limits, top: Array, ncap: Array, w0: Array) -> Array:
@@ -324,9 +330,9 @@ def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
             v = jnp.minimum(r[:n].reshape(A.shape), Vm[:, None]) * (1 - 1e-9)
             good = _admits_u(jax.lax.dynamic_index_in_dim(um, i, 3, False), x, hs, v, A, J)
             v = jnp.where(good, v, jnp.minimum(v, gk))
-            bi = jnp.max(jnp.minimum(ui, r[n:n + L]))  # pass_step(hist[0], .., BIG)
+            bi = best_level(ui, r[n:n + L])  # pass_step(hist[0], .., BIG)
             wn = jnp.minimum(ci, jnp.maximum(bi, jnp.max(jnp.where(ok[:, None], v, 0.0))))
-            won = jnp.minimum(oi, jnp.max(jnp.minimum(ui, r[n + L:])))  # pass_step(wo, ..)
+            won = jnp.minimum(oi, best_level(ui, r[n + L:]))  # pass_step(wo, ..)
             return (jnp.concatenate([wn[None], hist[:-1]]), won), (wn, won)
 
         h0 = jnp.zeros((M,), h.dtype).at[0].set(start)
