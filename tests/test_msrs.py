@@ -324,6 +324,32 @@ def test_batch_equals_single_and_improved_not_slower():
     assert law.t0.shape == (6, 7 * K.slots(32))  # 32 cells, refined for improved plans
 
 
+# a short 3-joint spline on which one greedy merge round pays (found by a random search)
+ROUNDS_POINTS = np.array([[-0.0016, 0.0442, -0.0292], [-0.0072, 0.0497, -0.026],
+                          [-0.0685, 0.0535, 0.042], [-0.1458, 0.0965, 0.0479],
+                          [-0.1779, 0.1965, 0.086], [-0.2379, 0.2003, 0.1149]])
+
+
+@pytest.mark.slow
+def test_greedy_merge_round_pays_here_and_keeps_limits_and_path():
+    """rounds=1 (a greedy merge round after the chunk merge, node speeds recomputed on
+    the merged groups): 1.5 % faster than rounds=0 on this path, limits at 1 kHz, on the
+    spline, at rest at its ends. (On the 50 benchmark paths it changes nothing.)"""
+    pl = cubic_spline(ROUNDS_POINTS)
+    lims = (np.full(3, 4.63), np.full(3, 1.84), np.full(3, 87.1))
+    r0 = msrs.plan(pl, *lims)
+    r1 = msrs.plan(pl, *lims, rounds=1)
+    assert r1.duration < r0.duration * 0.99
+    assert r1.duration > r0.duration * 0.97
+    t, q, qd, qdd, qddd, rv, ra, rj = limit_ratios(r1)
+    assert max(rv, ra, rj) <= 1.001
+    x = pl.point_lambda
+    np.testing.assert_allclose(q, CubicSpline(x, ROUNDS_POINTS)(r1.lam(t)[0]), atol=1e-9)
+    ends = r1.sample(np.array([0.0, r1.duration]))
+    np.testing.assert_allclose(ends[0], ROUNDS_POINTS[[0, -1]], atol=1e-9)
+    np.testing.assert_allclose(ends[1], 0.0, atol=1e-9)
+
+
 def test_no_recompile_for_same_bucket():
     def kernels():  # the plain jit's, or its export's while the persistent cache is on
         return msrs._plan_jit._cache_size() + msrs._plan_export._cache_size()
