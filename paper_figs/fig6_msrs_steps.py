@@ -27,20 +27,25 @@ def gen_path(seed: int, n: int = 8, d: int = 6) -> np.ndarray:
 
 
 def main() -> int:
-    path = cubic_spline(gen_path(SEED))
-    steps = [("original MSRS (zero acceleration at every spline end)", "original", 0),
-             ("improved: split cells, chunk passes and merge (rounds=0, default)", "improved",
-              0),
-             ("improved: + 1 greedy merge round (rounds=1)", "improved", 1)]
+    pts = gen_path(SEED)
+    path = cubic_spline(pts)  # 4 cells per knot interval (the default)
+    # the steps: original MSRS; original MSRS on the cells of improved MSRS (each split in
+    # two: tighter bounds, but zero acceleration at twice the nodes); improved MSRS (chunk
+    # passes and merge on those cells). One greedy merge round more (rounds=1) gives the
+    # same plan on this path, so it is not drawn.
+    steps = [("original MSRS (zero acceleration at every spline end)", path, "original"),
+             ("original MSRS on the cells split in two", cubic_spline(pts, sub=8), "original"),
+             ("improved MSRS: split cells, chunk passes and merge (default)", path,
+              "improved")]
     fig, (ax_v, ax_a) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for (label, mode, rounds), style in zip(steps, ["-", "--", "-"], strict=True):
-        tr = msrs.plan(path, V6, A6, J6, mode=mode, rounds=rounds)
+    for (label, pl, mode), style, lw in zip(steps, ["-", ":", "--"], [1.2, 1.2, 2.2],
+                                            strict=True):
+        tr = msrs.plan(pl, V6, A6, J6, mode=mode)
         t = np.linspace(0.0, tr.duration, 4000)
         lam, ld, ldd, _ = tr.lam(t)
-        lw = 2.2 if (mode, rounds) == ("improved", 0) else 1.2
         ax_v.plot(lam, ld, style, lw=lw, label=f"{label}: T = {tr.duration:.3f} s")
         ax_a.plot(lam, ldd, style, lw=lw)
-        if mode == "original":
+        if pl is path and mode == "original":
             nodes = np.array([s.lam0 for s in tr.splines] + [tr.splines[-1].lam1])
             for x in nodes:
                 ax_v.axvline(x, color="0.85", lw=0.5, zorder=0)
