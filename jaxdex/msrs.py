@@ -408,9 +408,15 @@ def _trajectory(p, vmax, amax, jmax, mode, law, info, rounds) -> Trajectory:
                       float(info.time_original), rounds=rounds)
 
 
-def _check_mode(mode: str) -> None:
+MAX_ROUNDS = 8  # greedy merge rounds are unrolled in the compiled kernel
+
+
+def _check_options(mode: str, rounds: int) -> None:
     if mode not in MODES:
         raise user_error("msrs", "mode", mode, f"one of {list(MODES)}")
+    if isinstance(rounds, bool) or not isinstance(rounds, int | np.integer) or not (
+            0 <= rounds <= MAX_ROUNDS):
+        raise user_error("msrs", "rounds", rounds, f"an integer from 0 to {MAX_ROUNDS}")
 
 
 def as_path(path: PathSpec | PPath | Mapping, sub: int | None = None) -> PPath:
@@ -433,7 +439,7 @@ def plan(path: PathSpec | PPath | Mapping, vmax: Any, amax: Any, jmax: Any, *,
          mode: str = "improved", rounds: int = 0, sub: int | None = None,
          params: K.MSRSParams | None = None) -> Trajectory:
     """MSRS trajectory along path with per-joint limits (d,) each; rest to rest."""
-    _check_mode(mode)
+    _check_options(mode, rounds)
     p = as_path(path, sub)
     lim = validate_limits("msrs", p.dof, vmax=vmax, amax=amax, jmax=jmax)
     law, info = _call(p, lim["vmax"], lim["amax"], lim["jmax"], 0.0, mode, rounds, params)
@@ -451,7 +457,7 @@ def plan_batch(paths: Sequence[PPath], vmax: Any, amax: Any, jmax: Any, *,
     the original-MSRS durations of the same paths). The limits rest on rigorous cell
     bounds; ``verify=True`` also samples every law (``info.max_ratio``), a check only.
     """
-    _check_mode(mode)
+    _check_options(mode, rounds)
     B = len(paths)
     d = paths[0].dof
     if any(p.dof != d for p in paths):

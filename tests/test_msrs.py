@@ -324,6 +324,20 @@ def test_batch_equals_single_and_improved_not_slower():
     assert law.t0.shape == (6, 7 * K.slots(32))  # 32 cells, refined for improved plans
 
 
+def test_bad_mode_and_rounds_are_one_line_user_errors():
+    """Checked before any tracing: a float or negative round count used to raise a bare
+    TypeError from range(), -1 ran as 0, and a large count unrolls that many rounds."""
+    path = {"kind": "spline", "points": random_spline(1, n=4, d=3)}
+    for kw, key in ((dict(mode="fast"), "mode"), (dict(rounds=-1), "rounds"),
+                    (dict(rounds=1.5), "rounds"), (dict(rounds=msrs.MAX_ROUNDS + 1), "rounds"),
+                    (dict(rounds=True), "rounds")):
+        for call in (lambda kw=kw: msrs.plan(path, V3, A3, J3, **kw),
+                     lambda kw=kw: msrs.plan_batch([msrs.as_path(path)], V3, A3, J3, **kw)):
+            with pytest.raises(UserError, match=f"^msrs: {key} = ") as e:
+                call()
+            assert "\n" not in str(e.value)
+
+
 # a short 3-joint spline on which one greedy merge round pays (found by a random search)
 ROUNDS_POINTS = np.array([[-0.0016, 0.0442, -0.0292], [-0.0072, 0.0497, -0.026],
                           [-0.0685, 0.0535, 0.042], [-0.1458, 0.0965, 0.0479],
