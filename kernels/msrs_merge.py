@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 from jaxdex.kernels.msrs_law import Peaks
-from jaxdex.kernels.msrs_passes import Chunks, admits, cell_consts, shift, trials
+from jaxdex.kernels.msrs_passes import Chunks, admits, shift, trials
 from jaxdex.kernels.msrs_profile import BIG, UNROLL, CellLimits, Limits, table_lookup
 from jaxdex.kernels.msrs_scurve import scurve_dist, scurve_time
 
@@ -179,10 +179,12 @@ def chunk_merge(w: Array, wo: Array, singles: Peaks, up: Chunks, dn: Chunks,
     A, J, k = trials(sel(up.A, g(dn.A)), sel(up.J, g(dn.J)), grid, top)  # (P, M, T)
     # the cells of the chunk of m+1 cells ending at i: up.c*[i, :m+1] (rising) or those
     # of the decelerating chunk starting at i - m, dn.c*[i - m, :m+1]
-    cells = tuple(cell_consts(*(jnp.where(rise[:, m].reshape((P,) + (1,) * (u.ndim - 1)),
-                                          u[:, :m + 1], shift(d, m, False)[:, :m + 1])
-                                for u, d in ((up.cB, dn.cB), (up.cV, dn.cV))))
-                  for m in range(M))
+    # (the cells are last in cC (d, M, P) and cV (M, P))
+    sel_c = lambda u, d, m: jnp.where(  # noqa: E731
+        rise[:, m], u[..., :m + 1, :], shift(d[..., :m + 1, :], m, False, axis=-1))
+    cells = tuple(jax.lax.optimization_barrier(
+        (tuple(sel_c(u, d, m) for u, d in zip(up.cC, dn.cC, strict=True)),
+         sel_c(up.cV, dn.cV, m))) for m in range(M))
     lo_, top_ = (jnp.broadcast_to(y[..., None], A.shape) for y in (lo, top))
     ok = admits(cells, sel(up.x, g(dn.x)), grid, lo_, top_, A, J, k, up.amax, up.jmax)
     # the chunk times in (M, T, P), the order of ``admits`` (cells last)

@@ -71,9 +71,10 @@ class Chunks(NamedTuple):
     Vm: Array  # (P, M) smallest cell cap
     ok: Array  # (P, M) inside the path, no stop or empty cell inside
     x: Array  # (P, M, M) distance from the slow end to the far side of cell j
-    cB: Array  # (P, M, 5, d) bounds of the cell at offset j from i (q'+ / q'- swapped
-    #            for decelerating chunks, so that ``admit_speed`` reads them as accelerating)
-    cV: Array  # (P, M) its cap
+    cC: tuple  # ``admit_consts`` (each (d, M, P), cells last) of the cell at offset j
+    #            from i (q'+ / q'- swapped for decelerating chunks, so that ``admit_from``
+    #            reads them as accelerating)
+    cV: Array  # (M, P) its cap
     amax: Array  # (d,) joint limits
     jmax: Array
 
@@ -89,8 +90,9 @@ def chunk_tables(tab: Limits, cl: CellLimits, inner: Array, up: bool, ahead: boo
     tA, tJ = (tab.Au, tab.Ju) if up else (tab.Ad, tab.Jd)
     P = tA.shape[0]
     ar = jnp.arange(P)
-    B = cl.B if up else cl.B[:, jnp.asarray([1, 0, 2, 3, 4])]
-    sB, sV = [B], [cl.V]
+    C = admit_consts(cl.B)  # (d, P) each; decelerating: q'+ and q'- swapped
+    C = C if up else (C[1], C[0], *C[2:])
+    sC, sV = [C], [cl.V]
     A, J, H, Vm, ok = [tA], [tJ], [cl.h], [cl.V], [cl.h > 0]
     for m in range(1, M):
         c = ar + m if ahead else ar - m
@@ -98,7 +100,7 @@ def chunk_tables(tab: Limits, cl: CellLimits, inner: Array, up: bool, ahead: boo
         # the node between c and the chunk (ahead: inner[c - 1]; it differs from
         # inner[clip(c) - 1] only where c >= P, outside the path)
         link = shift(inner, m - 1, True) if ahead else sh(inner)
-        sB.append(sh(B))
+        sC.append(tuple(shift(x, m, ahead, axis=-1) for x in C))
         sV.append(sh(cl.V))
         hc = sh(cl.h)
         A.append(jnp.minimum(A[-1], sh(tA)))
@@ -111,20 +113,24 @@ def chunk_tables(tab: Limits, cl: CellLimits, inner: Array, up: bool, ahead: boo
     Hz = jnp.concatenate([jnp.zeros((P, 1), H.dtype), H[:, :-1]], axis=1)  # (P, M)
     x = H[:, :, None] - Hz[:, None, :] if (ahead or up) else jnp.broadcast_to(
         H[:, None, :], (P, M, M))
-    return Chunks(st(A), st(J), H, st(Vm), st(ok), x, st(sB), st(sV), lims[1], lims[2])
+    cC = tuple(jnp.stack(xs, axis=1) for xs in zip(*sC, strict=True))  # (d, M, P)
+    return Chunks(st(A), st(J), H, st(Vm), st(ok), x, cC, jnp.stack(sV), lims[1], lims[2])
 
 
-def shift(a: Array, m: int, ahead: bool) -> Array:
-    """a[clip(i + m, 0, P - 1)] (ahead) or a[clip(i - m, 0, P - 1)] along axis 0 (P,
-    ...) by static slices (a gather with these constant indices was the costliest
+def shift(a: Array, m: int, ahead: bool, axis: int = 0) -> Array:
+    """a[clip(i + m, 0, P - 1)] (ahead) or a[clip(i - m, 0, P - 1)] along an axis of P
+    (default 0) by static slices (a gather with these constant indices was the costliest
     op of a vmapped batch)."""
+    a = jnp.moveaxis(a, axis, 0)
     P = a.shape[0]
     m = min(m, P)
     if m == 0:
-        return a
-    if ahead:
-        return jnp.concatenate([a[m:], jnp.broadcast_to(a[-1:], (m,) + a.shape[1:])])
-    return jnp.concatenate([jnp.broadcast_to(a[:1], (m,) + a.shape[1:]), a[:P - m]])
+        out = a
+    elif ahead:
+        out = jnp.concatenate([a[m:], jnp.broadcast_to(a[-1:], (m,) + a.shape[1:])])
+    else:
+        out = jnp.concatenate([jnp.broadcast_to(a[:1], (m,) + a.shape[1:]), a[:P - m]])
+    return jnp.moveaxis(out, 0, axis)
 
 
 def trials(tA: Array, tJ: Array, grid: Array, top: Array):
@@ -136,22 +142,15 @@ def trials(tA: Array, tJ: Array, grid: Array, top: Array):
     return (jnp.take_along_axis(tA, k, -1), jnp.take_along_axis(tJ, k, -1), k)
 
 
-def cell_consts(cB: Array, cV: Array) -> tuple:
-    """The trial-independent parts of ``admit_speed`` of cells with bounds cB (P, Mc, 5, d)
-    and caps cV (P, Mc), laid out with the cells last: per joint (d, Mc, P) p1, n1,
-    1/p2, 1/n2, m1, 3 m2, m3, 1/m3, 1/(3 m2) (1/0 = inf), and the caps (Mc, P). (With P
-    the minor axis the per-trial arithmetic of ``_umax`` is elementwise on contiguous
-    rows; on (..., d) rows XLA CPU ran it about 4x slower.)"""
-    C = admit_consts(jnp.swapaxes(cB, 0, 1))
-    return jax.lax.optimization_barrier((C, cV.T))
-
-
-def chunk_cells(ch: Chunks) -> tuple:
-    """The cells of the chunks of m + 1 cells, m < M: per m the ``cell_consts`` of the
-    cells at offsets 0..m (``_umax``)."""
-    C, V = cell_consts(ch.cB, ch.cV)  # (d, M, P), (M, P)
-    M = ch.cV.shape[-1]
-    return tuple((tuple(x[:, :m + 1] for x in C), V[:m + 1]) for m in range(M))
+def chunk_cells(cC: tuple, cV: Array) -> tuple:
+    """The cells of the chunks of m + 1 cells, m < M: per m the ``admit_consts`` of the
+    cells at offsets 0..m, each (d, m + 1, P), and their caps (m + 1, P), from those of
+    offsets 0..M-1, cC (d, M, P) and cV (M, P) (``Chunks``; the input of ``_umax``).
+    The cells are laid out last: with P the minor axis the per-trial arithmetic of
+    ``_umax`` is elementwise on contiguous rows (on (..., d) rows XLA CPU ran it about 4x
+    slower); the consts are computed once per cell and shifted, not per offset."""
+    C, V = jax.lax.optimization_barrier((cC, cV))
+    return tuple((tuple(x[:, :m + 1] for x in C), V[:m + 1]) for m in range(V.shape[0]))
 
 
 NEWTON = 1  # Newton steps of ``admit_speed`` (static; the chord after 1 / 2 / 3 / 4 steps
@@ -220,7 +219,7 @@ def admit_speed(B: Array, V: Array, A: Array, J: Array, amax: Array, jmax: Array
     at or below it; from a start below it the start itself is below; so the result is a
     rigorous lower bound of the exact one, not a table level). The start is the
     smallest over the joints of sqrt(acceleration bound), cbrt(c / m3), c / b and V.
-    Decelerating motion: B with q'+ / q'- swapped (``Chunks.cB``). (``admit_from`` on
+    Decelerating motion: B with q'+ / q'- swapped (``Chunks.cC``). (``admit_from`` on
     ``admit_consts``.)"""
     shp = jnp.broadcast_shapes(B.shape[:-2], V.shape, A.shape, J.shape)
     C = admit_consts(jnp.broadcast_to(B, shp + B.shape[-2:]))
@@ -233,7 +232,8 @@ def _umax(cells: tuple, grid: Array, A: Array, J: Array, k: Array, amax: Array,
     at which the cell admits the trial limits A, J (P, M, T) (``admit_from``; at least
     the trial level's speed grid[k], where every cell of the chunk admits them by
     construction; BIG for offsets outside the chunk). cells: per chunk size m + 1 the
-    ``cell_consts`` of its cells ((d, m + 1, P), (m + 1, P); ``chunk_cells``).
+    ``admit_consts`` of its cells and their caps ((d, m + 1, P), (m + 1, P);
+    ``chunk_cells``).
     Independent of the speeds, so the passes compute it before their scans. (P last:
     XLA computes a fusion in the order of its output, and the arithmetic here is
     elementwise on contiguous rows only with P the minor axis.)"""
@@ -308,7 +308,7 @@ def chunk_speeds(up: Chunks, dn: Chunks, grid: Array, ncap: Array, w0: Array,
         # trials and admitted speeds depend on the caps only: computed for all cells
         # before the scan, which keeps only the speed-dependent part
         A, J, k = trials(ch.A, ch.J, grid, jnp.minimum(cap[:, None], ch.Vm))  # (P, M, T)
-        um = _umax(chunk_cells(ch), grid, A, J, k, ch.amax, ch.jmax)  # (M, T, Mj, P)
+        um = _umax(chunk_cells(ch.cC, ch.cV), grid, A, J, k, ch.amax, ch.jmax)
 
         # one reach call per step for the chunks (M, T), the pass step (L,) and the
         # original passes' step (L,), its speed-independent parts computed here (fewer

@@ -187,7 +187,7 @@ def test_admit_speed_is_rigorous_and_tight():
 
 def test_cbrt_up_and_cell_layout_of_the_admission():
     """cbrt_up (the start bound of admit_speed) is cbrt to ~1e-6 from 1e-12 to 1e18 in
-    float64 (1.01e-6) and 1e-4 in float32; _umax on cell_consts (cells last) gives admit_speed of
+    float64 (1.01e-6) and 1e-4 in float32; _umax on admit_consts (cells last) gives admit_speed of
     each cell of each chunk."""
     import jax
     import jax.numpy as jnp
@@ -211,7 +211,7 @@ def test_cbrt_up_and_cell_layout_of_the_admission():
         J = jnp.asarray(rng.uniform(1.0, 20.0, (P, M, T)))
         k = jnp.zeros((P, M, T), int)
         grid = jnp.asarray([1e-6])
-        C, V = KP.cell_consts(cB, cV)
+        C, V = KP.admit_consts(jnp.swapaxes(cB, 0, 1)), cV.T  # (d, M, P), (M, P)
         cells = tuple((tuple(x[:, :m + 1] for x in C), V[:m + 1]) for m in range(M))
         um = np.asarray(KP._umax(cells, grid, A, J, k, lims[1], lims[2]))  # (M, T, Mj, P)
         ref = np.asarray(KP.admit_speed(cB[:, None, None], cV[:, None, None], A[..., None],
