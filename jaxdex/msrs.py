@@ -19,8 +19,9 @@ to an even number >= 6 of joints;
 kernel over them, split over the local devices (``plan_batch_kernel``; on CPU one per
 core with ``jaxdex.jaxsetup.use_host_devices``, as the jaxdex command does). Cubic paths
 go to the kernel with 4 polynomial coefficients (``coef_count``). While JAX's persistent
-compilation cache is on, ``plan`` calls the kernel through its export kept there
-(``jaxdex.export_cache``): a new process skips tracing and lowering it.
+compilation cache is on, ``plan`` and ``plan_batch`` call the kernels through their
+exports kept there (``jaxdex.export_cache``): a new process skips tracing and lowering
+them.
 
 Real-time modification (``Trajectory.replan``, ``append``, ``modify``) for polylines:
 the running trajectory is kept up to the first spline boundary at or after the switch
@@ -313,10 +314,9 @@ def _plan_jit(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode, rounds,
 
 
 # _plan_jit through its export kept next to the persistent compilation cache (a new
-# process skips tracing and lowering), keyed by the code it traces
-_plan_export = export_cache.exported(
-    _plan_jit, ("mode", "rounds", "verify"),
-    (__file__, *map(str, sorted(Path(K.__file__).parent.glob("msrs*.py")))))
+# process skips tracing and lowering), keyed by the code it traces (_SOURCES)
+_SOURCES = (__file__, *map(str, sorted(Path(K.__file__).parent.glob("msrs*.py"))))
+_plan_export = export_cache.exported(_plan_jit, ("mode", "rounds", "verify"), _SOURCES)
 
 
 def _unpack(flat: np.ndarray, G: int) -> tuple[K.TimeLaw, K.PlanInfo]:
@@ -346,12 +346,31 @@ def _plan_batch_jit(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode, ro
     def run(b, c, s, v, a, j, prm, w):
         return jax.vmap(f, in_axes=(0, 0, 0, 0, 0, 0, None, 0))(b, c, s, v, a, j, prm, w)
 
-    if devices > 1:
-        bt = PartitionSpec("batch")
-        run = jax.shard_map(run, mesh=local_mesh(devices, "batch"),
-                            in_specs=(bt,) * 6 + (PartitionSpec(), bt), out_specs=bt,
-                            check_vma=False)
-    return run(breaks, coefs, stops, vmax, amax, jmax, params, w0)
+    return _sharded(run, devices)(breaks, coefs, stops, vmax, amax, jmax, params, w0)
+
+
+def _sharded(run, devices: int):
+    """run(breaks, coefs, stops, vmax, amax, jmax, params, w0) on a share of the batch
+    on each of the first ``devices`` local devices (``shard_map``; run itself if 1)."""
+    if devices == 1:
+        return run
+    bt = PartitionSpec("batch")
+    return jax.shard_map(run, mesh=local_mesh(devices, "batch"),
+                         in_specs=(bt,) * 6 + (PartitionSpec(), bt), out_specs=bt,
+                         check_vma=False)
+
+
+# _plan_batch_jit of one device through its export (as _plan_export); on n > 1 devices
+# it runs on each device's share inside a shard_map (an export for n devices could only
+# be called from a jit over them)
+_plan_batch_export = export_cache.exported(
+    _plan_batch_jit, ("mode", "rounds", "verify", "devices"), _SOURCES)
+
+
+@cache
+def _batch_via_export(devices: int, mode: str, rounds: int, verify: bool):
+    one = partial(_plan_batch_export, mode=mode, rounds=rounds, verify=verify, devices=1)
+    return jax.jit(_sharded(one, devices))
 
 
 def plan_batch_kernel(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode: str,
@@ -367,7 +386,10 @@ def plan_batch_kernel(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode: 
                 for x in (breaks, coefs, stops, vmax, amax, jmax, w0)]
     else:
         arrs = [breaks, coefs, stops, vmax, amax, jmax, w0]
-    out = _plan_batch_jit(*arrs[:6], params, arrs[6], mode, rounds, verify, n)
+    if export_cache.enabled():  # a new process skips tracing and lowering the kernel
+        out = _batch_via_export(n, mode, rounds, verify)(*arrs[:6], params, arrs[6])
+    else:
+        out = _plan_batch_jit(*arrs[:6], params, arrs[6], mode, rounds, verify, n)
     return jax.tree.map(lambda x: x[:B], out) if B % n else out
 
 

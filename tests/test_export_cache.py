@@ -18,9 +18,16 @@ def exports(tmp_path, monkeypatch):
     cache stays on)."""
     assert export_cache.enabled()  # conftest
     monkeypatch.setattr(export_cache, "export_dir", lambda: tmp_path)
-    msrs._plan_export.clear_cache()
+    clear()
     yield tmp_path
-    msrs._plan_export.clear_cache()  # traced with tmp_path
+    clear()  # traced with tmp_path
+
+
+def clear():
+    """The in-memory traces of the exported kernels (as in a new process)."""
+    msrs._plan_export.clear_cache()
+    msrs._plan_batch_export.clear_cache()
+    msrs._batch_via_export.cache_clear()
 
 
 def plan():
@@ -35,7 +42,7 @@ def same(a, b):
 def test_new_process_loads_the_stored_export(exports, monkeypatch):
     first = plan()
     assert len(list(exports.glob("_plan_jit-*.pkl"))) == 1
-    msrs._plan_export.clear_cache()
+    clear()
 
     def no_export(*args):
         raise AssertionError("exported again instead of loaded")
@@ -51,6 +58,23 @@ def test_corrupt_entry_is_exported_again_and_rewritten(exports):
     first = plan()
     (entry,) = exports.glob("*.pkl")
     entry.write_bytes(b"not a pickle")
-    msrs._plan_export.clear_cache()
+    clear()
     assert same(plan(), first)
     assert export_cache._load(entry) is not None
+
+
+def test_plan_batch_through_its_export(exports, monkeypatch):
+    """plan_batch's one-device kernel is exported once and loaded in a new process; the
+    same laws as the plain jit."""
+    paths = [polyline(PTS), polyline(PTS[::-1])]
+    first = msrs.plan_batch(paths, *LIMITS, mode="original")
+    assert len(list(exports.glob("_plan_batch_jit-*.pkl"))) == 1
+    clear()
+    monkeypatch.setattr(export_cache, "_export", lambda *a: pytest.fail("exported again"))
+    again = msrs.plan_batch(paths, *LIMITS, mode="original")
+    monkeypatch.setattr(export_cache, "enabled", lambda: False)  # the plain jit
+    plain = msrs.plan_batch(paths, *LIMITS, mode="original")
+    for a in (again, plain):
+        np.testing.assert_array_equal(a[0], first[0])
+        np.testing.assert_array_equal(a[1].t0, first[1].t0)
+        np.testing.assert_array_equal(a[1].jerk, first[1].jerk)

@@ -604,7 +604,7 @@ def test_max_ratio_property_matches_1khz_sampling():
 
 
 SHARDED = """
-import json, sys
+import json, sys, tempfile
 import numpy as np
 import jax
 from jaxdex import msrs
@@ -613,6 +613,8 @@ rng = np.random.default_rng(4)
 paths = [cubic_spline(np.cumsum(rng.normal(scale=0.5, size=(4, 2)), axis=0)) for _ in range(3)]
 lim = (np.ones(2), 2 * np.ones(2), 10 * np.ones(2))
 t2, law2, info2 = msrs.plan_batch(paths, *lim)  # 3 paths over 2 devices: padded to 4
+jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp())  # the export path
+t2e = msrs.plan_batch(paths, *lim)[0]
 d = msrs.joint_bucket(2)
 pads = [msrs.pad_path(p, 32, d) for p in paths]
 st = [np.stack([x[k] for x in pads]) for k in range(3)]
@@ -620,18 +622,24 @@ lims = [msrs.pad_limits(np.broadcast_to(x, (3, 2)), d) for x in lim]
 with jax.enable_x64(True):
     law1, info1 = msrs.plan_batch_kernel(*st, *lims, msrs._params(None), np.zeros(3),
                                          "improved", devices=1)
-json.dump({"devices": jax.local_device_count(), "t2": t2.tolist(),
-           "t1": np.asarray(info1.time).tolist(), "shape": list(law2.t0.shape)}, sys.stdout)
+json.dump({"devices": jax.local_device_count(), "t2": t2.tolist(), "t2e": t2e.tolist(),
+           "t1": np.asarray(info1.time).tolist(), "shape": list(law2.t0.shape),
+           "exports": len(list(msrs.export_cache.export_dir().glob("_plan_batch_jit-*")))},
+          sys.stdout)
 """
 
 
 @pytest.mark.slow
 def test_plan_batch_split_over_two_devices_matches_one():
     """plan_batch splits its batch over the local devices (2 fake CPU devices here; 3
-    paths padded to 4): the same durations as one device, results of the 3 paths only."""
+    paths padded to 4): the same durations as one device, results of the 3 paths only;
+    with the persistent cache on, through the export of the one-device kernel run on
+    each device's share (shard_map), to the bit the same."""
     from fake_devices import run_with_devices
 
     out = run_with_devices(SHARDED, 2)
     assert out["devices"] == 2
     assert out["shape"][0] == 3
     np.testing.assert_allclose(out["t2"], out["t1"], rtol=1e-12)
+    assert out["t2e"] == out["t2"]
+    assert out["exports"] == 2  # a share of 2 paths (2 devices), 3 paths (devices=1)
