@@ -9,7 +9,11 @@ entry's name hashes all that changes the lowered module: the function, its stati
 arguments, the pytree, shapes and dtypes of its arguments, the jax and jaxlib versions,
 the backend and the source files given. Entries are pickled ``jax.export.Exported``
 (``Exported.serialize`` needs the flatbuffers package, not a jaxdex dependency),
-written atomically; one that cannot be read is exported again and rewritten.
+written atomically; one that cannot be read is exported again and rewritten. Names
+start with the function and the fingerprint of its code; storing an entry removes the
+function's entries of other fingerprints (edited sources, other jax versions), so the
+folder does not grow with every change (two versions of jaxdex sharing one cache folder
+would evict each other's entries and export again).
 """
 
 from __future__ import annotations
@@ -76,6 +80,18 @@ def _store(path: Path, exp: jax.export.Exported) -> None:
         pass
 
 
+def _evict_stale(folder: Path, name: str, code: str) -> None:
+    """Remove the entries of function ``name`` stored for other code (other sources,
+    jax versions or backend: their fingerprint differs), so that the folder holds the
+    entries of one code per function (failures are ignored)."""
+    try:
+        for p in folder.glob(f"{name}-*.pkl"):
+            if not p.name.startswith(f"{name}-{code}-"):
+                p.unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
 def exported(fun: Callable, static_argnames: Sequence[str], sources: Sequence[str]
              ) -> Callable:
     """A jit of fun(*arrays, **static) (fun jitted) that calls fun's export on disk: each
@@ -91,12 +107,13 @@ def exported(fun: Callable, static_argnames: Sequence[str], sources: Sequence[st
         leaves, tree = jax.tree.flatten(specs)
         key = repr((qualname, sorted(static.items()), tree,
                     [(x.shape, x.dtype.str) for x in leaves], code))
-        name = f"{fun.__name__}-{hashlib.sha256(key.encode()).hexdigest()[:32]}.pkl"
+        name = f"{fun.__name__}-{code[:12]}-{hashlib.sha256(key.encode()).hexdigest()[:32]}.pkl"
         path = export_dir() / name
         exp = _load(path)
         if exp is None:
             exp = _export(fun, specs, static)
             _store(path, exp)
+            _evict_stale(path.parent, fun.__name__, code[:12])
         return exp.call(*args)
 
     return jax.jit(via_export, static_argnames=tuple(static_argnames))

@@ -78,3 +78,21 @@ def test_plan_batch_through_its_export(exports, monkeypatch):
         np.testing.assert_array_equal(a[0], first[0])
         np.testing.assert_array_equal(a[1].t0, first[1].t0)
         np.testing.assert_array_equal(a[1].jerk, first[1].jerk)
+
+
+def test_entries_of_other_code_are_evicted(exports):
+    """Storing an entry removes the same function's entries of other code fingerprints
+    (and of the older names without one), not those of other functions."""
+    stale = [exports / f"_plan_jit-{'0' * 12}-{'a' * 32}.pkl",
+             exports / f"_plan_jit-{'b' * 32}.pkl"]
+    other = exports / f"_plan_batch_jit-{'0' * 12}-{'c' * 32}.pkl"
+    for p in (*stale, other):
+        p.write_bytes(b"old")
+    first = plan()
+    assert not any(p.exists() for p in stale)
+    assert other.exists()
+    (entry,) = exports.glob("_plan_jit-*.pkl")
+    assert export_cache._load(entry) is not None
+    clear()
+    assert same(plan(), first)  # loaded, nothing evicted
+    assert list(exports.glob("_plan_jit-*.pkl")) == [entry]
