@@ -80,13 +80,14 @@ def _store(path: Path, exp: jax.export.Exported) -> None:
         pass
 
 
-def _evict_stale(folder: Path, name: str, code: str) -> None:
-    """Remove the entries of function ``name`` stored for other code (other sources,
-    jax versions or backend: their fingerprint differs), so that the folder holds the
-    entries of one code per function (failures are ignored)."""
+def _evict_stale(folder: Path, name: str, prefix: str) -> None:
+    """Remove the entries of function ``name`` whose names do not start with ``prefix``
+    (the function and its code fingerprint): those stored for other sources, jax
+    versions or backend, so that the folder holds one code's entries per function
+    (failures are ignored)."""
     try:
         for p in folder.glob(f"{name}-*.pkl"):
-            if not p.name.startswith(f"{name}-{code}-"):
+            if not p.name.startswith(prefix):
                 p.unlink(missing_ok=True)
     except OSError:
         pass
@@ -101,19 +102,19 @@ def exported(fun: Callable, static_argnames: Sequence[str], sources: Sequence[st
     that code has just been imported; a file edited later does not key a stale trace)."""
     qualname = f"{fun.__module__}.{fun.__qualname__}"
     code = _fingerprint(sources)
+    prefix = f"{fun.__name__}-{code[:12]}-"  # every entry of fun for this code
 
     def via_export(*args, **static):
         specs = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), args)
         leaves, tree = jax.tree.flatten(specs)
         key = repr((qualname, sorted(static.items()), tree,
                     [(x.shape, x.dtype.str) for x in leaves], code))
-        name = f"{fun.__name__}-{code[:12]}-{hashlib.sha256(key.encode()).hexdigest()[:32]}.pkl"
-        path = export_dir() / name
+        path = export_dir() / f"{prefix}{hashlib.sha256(key.encode()).hexdigest()[:32]}.pkl"
         exp = _load(path)
         if exp is None:
             exp = _export(fun, specs, static)
             _store(path, exp)
-            _evict_stale(path.parent, fun.__name__, code[:12])
+            _evict_stale(path.parent, fun.__name__, prefix)
         return exp.call(*args)
 
     return jax.jit(via_export, static_argnames=tuple(static_argnames))

@@ -360,16 +360,16 @@ def _sharded(run, devices: int):
                          check_vma=False)
 
 
-# _plan_batch_jit of one device through its export (as _plan_export); on n > 1 devices
-# it runs on each device's share inside a shard_map (an export for n devices could only
-# be called from a jit over them)
-_plan_batch_export = export_cache.exported(
-    _plan_batch_jit, ("mode", "rounds", "verify", "devices"), _SOURCES)
+# _plan_batch_jit of one device (its default) through its export (as _plan_export); on
+# n > 1 devices it runs on each device's share inside a shard_map (an export for n
+# devices could only be called from a jit over them)
+_plan_batch_export = export_cache.exported(_plan_batch_jit, ("mode", "rounds", "verify"),
+                                           _SOURCES)
 
 
 @cache
 def _batch_via_export(devices: int, mode: str, rounds: int, verify: bool):
-    one = partial(_plan_batch_export, mode=mode, rounds=rounds, verify=verify, devices=1)
+    one = partial(_plan_batch_export, mode=mode, rounds=rounds, verify=verify)
     return jax.jit(_sharded(one, devices))
 
 
