@@ -38,6 +38,34 @@ def gen_path(seed: int, n: int = 8, d: int = 6) -> np.ndarray:
     return np.cumsum(rng.normal(scale=0.5, size=(n, d)), axis=0)
 
 
+def path20():
+    """The path of the single-path speed rows (seed 7, 20 points: 76 cells -> bucket 80):
+    the path, its kernel inputs padded as plan() pads them (breaks, coefs, stops) and
+    the padded limits [vmax, amax, jmax] (d,)."""
+    from jaxdex import msrs
+    from jaxdex.paths import cubic_spline
+
+    p = cubic_spline(gen_path(7, n=20))
+    d = msrs.joint_bucket(6)
+    return (p, msrs.pad_path(p, msrs.bucket(p.pieces), d),
+            [msrs.pad_limits(x, d) for x in (V6, A6, J6)])
+
+
+def batch_paths(n: int) -> list:
+    """The paths of the batch rows: seeds 5000.. (8 points, 28 cells -> bucket 32)."""
+    from jaxdex.paths import cubic_spline
+
+    return [cubic_spline(gen_path(5000 + s)) for s in range(n)]
+
+
+def append_case() -> tuple[dict, np.ndarray]:
+    """The append re-plan rows: a 10-point blended polyline (seed 77) and the point
+    appended (at mid time)."""
+    pts = gen_path(77, n=10)
+    return ({"kind": "polyline", "points": pts, "blend": 0.1},
+            pts[-1] + np.array([[0.3, -0.2, 0.1, 0.0, 0.2, -0.1]]))
+
+
 def ruckig_time(L, v, a, j):
     import ruckig
 
@@ -164,13 +192,10 @@ def ab(rev: str, out: Path, reps: int = 40) -> int:
              f"benchmarks/msrs.py --ab {rev}`", "",
              "| case | mode | rev wall ms | new wall ms | rev CPU ms | new CPU ms | "
              "rev duration | new duration |", "|---|---|---|---|---|---|---|---|"]
-    p20 = cubic_spline(gen_path(7, n=20))
+    _, one, lims = path20()
     d = msrs.joint_bucket(6)
-    one = msrs.pad_path(p20, msrs.bucket(p20.pieces), d)
-    bp = [cubic_spline(gen_path(5000 + s)) for s in range(200)]
-    pads = [msrs.pad_path(p, 32, d) for p in bp]
+    pads = [msrs.pad_path(p, 32, d) for p in batch_paths(200)]
     many = [np.stack([x[k] for x in pads]) for k in range(3)]
-    lims = [msrs.pad_limits(x, d) for x in (V6, A6, J6)]
     with jax.enable_x64(True):
         for case, (b, c, st), batch in (("20pt", one, False), ("batch200", many, True)):
             for mode, r_new in (("original", 0), ("improved", 0)):
@@ -331,10 +356,7 @@ def main(argv=None) -> int:
             "goal <= 1.15")
 
     # 6. speed of one 20-point path (76 cells -> bucket 80)
-    p20 = cubic_spline(gen_path(7, n=20))
-    d = msrs.joint_bucket(6)
-    b, c, st = msrs.pad_path(p20, msrs.bucket(p20.pieces), d)
-    lims = [msrs.pad_limits(x, d) for x in (V6, A6, J6)]
+    p20, (b, c, st), lims = path20()
     for m in msrs.MODES:
         with jax.enable_x64(True):
             args_ = (b, c, st, *lims, msrs._params(None), np.float64(0.0), m, 0)
@@ -354,7 +376,7 @@ def main(argv=None) -> int:
     row("toppra_runtime", "20pt_2001_gridpoints", 1e3 * rt20, "ms", 1)
 
     # 7. batch of paths (8 points, 28 cells -> bucket 32)
-    bpaths = [cubic_spline(gen_path(5000 + s)) for s in range(n_batch)]
+    bpaths = batch_paths(n_batch)
     db = msrs.joint_bucket(6)
     cells = msrs.bucket(max(p.pieces for p in bpaths))
     padded = [msrs.pad_path(p, cells, db) for p in bpaths]
@@ -405,10 +427,9 @@ def main(argv=None) -> int:
         len(sub), f"x{n_batch} paths ~ {t_topp / len(sub) * n_batch:.1f} s sequential")
 
     # 8. real-time append on a 10-point blended polyline, switch at mid time
-    pts = gen_path(77, n=10)
+    spec, extra = append_case()
     for m in msrs.MODES:
-        tr = msrs.plan({"kind": "polyline", "points": pts, "blend": 0.1}, V6, A6, J6, mode=m)
-        extra = pts[-1] + np.array([[0.3, -0.2, 0.1, 0.0, 0.2, -0.1]])
+        tr = msrs.plan(spec, V6, A6, J6, mode=m)
         tr.append(extra, 0.5 * tr.duration)  # compile
         med, mn = timeit(lambda tr=tr, e=extra: tr.append(e, 0.5 * tr.duration), reps, "a")
         row("append_replan_median", m, 1e3 * med, "ms", reps, "goal <= 1")

@@ -42,9 +42,8 @@ sys.path.insert(0, sys.argv[1])
 import jax
 from jaxdex.jaxsetup import enable_compilation_cache
 enable_compilation_cache()  # its keys include XLA_FLAGS
-from msrs import gen_path, V6, A6, J6
+from msrs import V6, A6, J6, append_case, batch_paths, path20
 from jaxdex import msrs
-from jaxdex.paths import cubic_spline
 reps = int(sys.argv[2])
 out = {}
 def med(f, n):
@@ -52,25 +51,20 @@ def med(f, n):
     for _ in range(n):
         t0 = time.perf_counter(); f(); ts.append(time.perf_counter() - t0)
     return 1e3 * statistics.median(ts)
-p20 = cubic_spline(gen_path(7, n=20))
-d = msrs.joint_bucket(6)
-b, c, st = msrs.pad_path(p20, msrs.bucket(p20.pieces), d)
-lims = [msrs.pad_limits(x, d) for x in (V6, A6, J6)]
+_, (b, c, st), lims = path20()
 with jax.enable_x64(True):
     for m in msrs.MODES:
         a = (b, c, st, *lims, msrs._params(None), np.float64(0.0), m, 0)
         flat = np.asarray(msrs._plan_jit(*a))
         out[f"kernel_{m}"] = med(lambda a=a: jax.block_until_ready(msrs._plan_jit(*a)), reps)
         out[f"duration_{m}"] = float(msrs._unpack(flat, msrs.K.slots(len(c)))[0].duration)
-pts = gen_path(77, n=10)
+spec, extra = append_case()
 for m in msrs.MODES:
-    tr = msrs.plan({"kind": "polyline", "points": pts, "blend": 0.1}, V6, A6, J6, mode=m)
-    extra = pts[-1] + np.array([[0.3, -0.2, 0.1, 0.0, 0.2, -0.1]])
+    tr = msrs.plan(spec, V6, A6, J6, mode=m)
     tr.append(extra, 0.5 * tr.duration)
     out[f"append_{m}"] = med(lambda tr=tr, e=extra: tr.append(e, 0.5 * tr.duration), reps)
-bp = [cubic_spline(gen_path(5000 + s)) for s in range(200)]
-pads = [msrs.pad_path(p, 32, d) for p in bp]
-many = [np.stack([x[k] for x in pads]) for k in range(3)]
+d = msrs.joint_bucket(6)
+many = msrs.pad_paths(batch_paths(200), 32, d)
 lb = [msrs.pad_limits(np.broadcast_to(x, (200, 6)), d) for x in (V6, A6, J6)]
 with jax.enable_x64(True):
     a = (*many, *lb, msrs._params(None), np.zeros(200), "improved", 0, False, 1)
