@@ -194,8 +194,7 @@ def ab(rev: str, out: Path, reps: int = 40) -> int:
              "rev duration | new duration |", "|---|---|---|---|---|---|---|---|"]
     _, one, lims = path20()
     d = msrs.joint_bucket(6)
-    pads = [msrs.pad_path(p, 32, d) for p in batch_paths(200)]
-    many = [np.stack([x[k] for x in pads]) for k in range(3)]
+    many = msrs.pad_paths(batch_paths(200), 32, d)
     with jax.enable_x64(True):
         for case, (b, c, st), batch in (("20pt", one, False), ("batch200", many, True)):
             for mode, r_new in (("original", 0), ("improved", 0)):
@@ -339,8 +338,9 @@ def main(argv=None) -> int:
             f"seeds 0-{n_long - 1}, n={n_pts}")
         row("improved_gain_min", f"{n_pts}pt_paths", gl.min(), "%", n_long,
             "must be >= 0")
-    # the price of jerk split: with jmax x 1000 (jerk almost free) what is left of the
-    # ratio comes from the cells (limits constant on a cell) and the spline structure
+    # the ratio split: with jmax x 1000 (jerk almost free) what is left of it comes from
+    # the cells (limits from per-cell bounds) and the spline structure; the jerk-limited
+    # optimum itself (the price of jerk alone) is in benchmarks/msrs_jerk_optimum.py
     for m in msrs.MODES:
         free = msrs.plan_batch(paths, V6, A6, 1e3 * J6, mode=m)[0] / tp
         row("toppra_ratio_mean_jmax_x1000", m, free.mean(), "1", n_paths,
@@ -379,8 +379,7 @@ def main(argv=None) -> int:
     bpaths = batch_paths(n_batch)
     db = msrs.joint_bucket(6)
     cells = msrs.bucket(max(p.pieces for p in bpaths))
-    padded = [msrs.pad_path(p, cells, db) for p in bpaths]
-    stack = [np.stack([x[k] for x in padded]) for k in range(3)]
+    stack = msrs.pad_paths(bpaths, cells, db)
     blims = [msrs.pad_limits(np.broadcast_to(x, (n_batch, 6)), db) for x in (V6, A6, J6)]
     nb_reps = max(3, reps // 5)
     for m in msrs.MODES:
@@ -475,7 +474,7 @@ def main(argv=None) -> int:
          max(val[("limit_ratio_max_1khz", m)] for m in msrs.MODES), 1.001),
         ("MSRS / TOPP-RA, min (never below)", ">= 0.998",
          min(val[("toppra_ratio_min", m)] for m in msrs.MODES), None),
-        ("improved MSRS / TOPP-RA, mean (price of jerk)", "<= 1.15",
+        ("improved MSRS / TOPP-RA, mean (jerk + MSRS law; msrs_jerk_optimum.md)", "<= 1.15",
          val[("toppra_ratio_mean", "improved")], 1.15),
         ("improved vs original, min gain %", ">= 0",
          val[("improved_gain_min", "improved_vs_original")], None),

@@ -18,6 +18,13 @@ and jerk limits (less MARGIN) at both ends and 3 inner points of every piece; re
 path acceleration at both ends (as MSRS). Start: the improved MSRS plan (feasible).
 Minimise the duration.
 
+Where MSRS loses, on the first 10 paths: the same optimum held to the cruise speed (MSRS's
+speed caps), and the optimum of MSRS's model of the limits (per-cell bounds of |q'|,
+|q''|, |q'''|, fully coupled, no signs) with the path's cells (original MSRS's) and with
+them split as improved MSRS splits them; each cell is a phase of at least 4 pieces.
+MSRS's own limits use the signs of q' and q'' on a cell where they help and split the
+jerk budget by a fixed share (cjc), so this model is near theirs, not equal to it.
+
 Checks of the reference, all in the table: the optimum as a jaxdex Trajectory sampled by
 its own rules (1 kHz and 8 samples a piece, limit ratio <= 1.001); with jmax x 1000 it
 must come back to TOPP-RA; on straight segments to ruckig's 1-D optimum; twice the pieces
@@ -48,19 +55,31 @@ MARGIN = 5e-4  # the transcription's limits are (1 - MARGIN) x the limits: betwe
 # check points the 1 kHz samples went up to 1.00096 x the limits without
 
 
-def jerk_optimum(traj, vmax, amax, jmax, pieces: int = 200):
+def jerk_optimum(traj, vmax, amax, jmax, pieces: int = 200, cruise: bool = False,
+                 cells: np.ndarray | None = None):
     """Local minimum-time jerk-limited law on traj's path (a cubic spline), started from
-    traj (a feasible MSRS plan on it). Returns (Trajectory of the optimum, IPOPT status)."""
+    traj (a feasible MSRS plan on it). cruise: also held to the cruise speed (at which
+    lambda'' = lambda''' = 0 would keep the limits: |q''| v^2 <= amax, |q'''| v^3 <= jmax),
+    as MSRS's speed caps are. cells (C+1,) (breaks, each knot one of them): the limits
+    taken on MSRS's model instead, per cell c the bounds m1, m2, m3 (d,) of |q'|, |q''|,
+    |q'''| (maxima of 65 samples) and m1 v <= vmax, m1 |a| + m2 v^2 <= amax,
+    m1 |j| + 3 m2 v |a| + m3 v^3 <= jmax. Returns (Trajectory of the optimum, status)."""
     import casadi as ca
     from scipy.interpolate import CubicSpline
 
     knots, points = traj.path.point_lambda, traj.path.points
-    c = CubicSpline(knots, points).c  # (4, m, d): c[p] multiplies x^(3 - p)
-    m, d = c.shape[1], c.shape[2]
-    ni = np.maximum(4, np.round(pieces * np.diff(knots) / knots[-1]).astype(int))
+    spline = CubicSpline(knots, points)
+    c = spline.c  # (4, knot intervals, d): c[p] multiplies x^(3 - p)
+    br = knots if cells is None else np.asarray(cells)
+    m, d = len(br) - 1, c.shape[2]  # phases: the intervals of br
+    ni = np.maximum(4, np.round(pieces * np.diff(br) / br[-1]).astype(int))
     n = int(ni.sum())
-    ph = np.repeat(np.arange(m), ni)  # phase (knot interval) of each piece
-    cp, x0 = c[:, ph, :], knots[:-1][ph]
+    ph = np.repeat(np.arange(m), ni)  # phase of each piece
+    iv = np.clip(np.searchsorted(knots, br[:-1], side="right") - 1, 0, len(knots) - 2)
+    cp, x0 = c[:, iv[ph], :], knots[:-1][iv[ph]]
+    if cells is not None:
+        xs = br[:-1, None] + np.diff(br)[:, None] * np.linspace(0, 1, 65)
+        mb = [np.abs(spline(xs, k)).max(axis=1)[ph] for k in (1, 2, 3)]  # (n, d) each
     h, lam, v, a, j = (ca.SX.sym(k, s) for k, s in
                        (("h", m), ("lam", n + 1), ("v", n + 1), ("a", n + 1), ("j", n)))
     hp = ca.vertcat(*[h[i] for i in ph])
@@ -82,16 +101,27 @@ def jerk_optimum(traj, vmax, amax, jmax, pieces: int = 200):
         vm, am = v0 + a0 * tau + j * tau**2 / 2, a0 + j * tau
         x = lm - ca.DM(x0)
         for k in range(d):
+            if cells is not None:
+                m1, m2, m3 = (ca.DM(b[:, k]) for b in mb)
+                add(m1 * vm, vmax[k])
+                for sa in (1, -1):
+                    add(sa * m1 * am + m2 * vm**2, amax[k])
+                    for sj in (1, -1):
+                        add(sj * m1 * j + sa * 3 * m2 * vm * am + m3 * vm**3, jmax[k])
+                continue
             c3, c2, c1 = (ca.DM(cp[i, :, k]) for i in range(3))
             q1, q2, q3 = 3 * c3 * x**2 + 2 * c2 * x + c1, 6 * c3 * x + 2 * c2, 6 * c3
             add(q1 * vm, vmax[k])
             add(q1 * am + q2 * vm**2, amax[k])
             add(q1 * j + 3 * q2 * vm * am + q3 * vm**3, jmax[k])
+            if cruise:
+                add(q2 * vm**2, amax[k])
+                add(q3 * vm**3, jmax[k])
     n1, inf = n + 1, np.inf
     lbx = np.concatenate([np.full(m, 1e-6), np.zeros(2 * n1), np.full(n1 + n, -inf)])
-    ubx = np.concatenate([np.full(m, 10.0), np.full(n1, knots[-1]), np.full(2 * n1 + n, inf)])
-    bnd = np.concatenate([[0], np.cumsum(ni)])  # nodes on the knots
-    lbx[m + bnd] = ubx[m + bnd] = knots
+    ubx = np.concatenate([np.full(m, 10.0), np.full(n1, br[-1]), np.full(2 * n1 + n, inf)])
+    bnd = np.concatenate([[0], np.cumsum(ni)])  # nodes on the phase ends
+    lbx[m + bnd] = ubx[m + bnd] = br
     for off in (m + n1, m + 2 * n1):  # rest, zero path acceleration at both ends
         lbx[[off, off + n]] = ubx[[off, off + n]] = 0.0
     nlp = {"x": ca.vertcat(h, lam, v, a, j), "f": ca.dot(ca.DM(ni.astype(float)), h),
@@ -100,12 +130,12 @@ def jerk_optimum(traj, vmax, amax, jmax, pieces: int = 200):
         "ipopt.print_level": 0, "print_time": 0, "ipopt.max_iter": 3000, "ipopt.tol": 1e-10})
     # start: traj, its time at the knots, pieces of equal duration in between
     tt = np.linspace(0.0, traj.duration, 20001)
-    tk = np.interp(knots, np.maximum.accumulate(traj.lam(tt)[0]), tt)
+    tk = np.interp(br, np.maximum.accumulate(traj.lam(tt)[0]), tt)
     tk[0], tk[-1] = 0.0, traj.duration
     hs = np.diff(tk) / ni
     tn = np.concatenate([tk[i] + hs[i] * np.arange(ni[i]) for i in range(m)] + [tk[-1:]])
     ls, vs, as_, _ = traj.lam(tn)
-    ls[bnd] = knots
+    ls[bnd] = br
     guess = np.concatenate([hs, ls, vs, as_, np.diff(as_) / hs[ph]])
     r = solver(x0=guess, lbx=lbx, ubx=ubx, lbg=lo, ubg=hi)
     xs = np.asarray(r["x"]).ravel()
@@ -142,6 +172,7 @@ def main(argv=None) -> int:
     from jaxdex.paths import cubic_spline
 
     n_paths, n_check = (5, 2) if args.quick else (args.paths, 10)
+    n_model = min(n_paths, 2 if args.quick else 10)
     t_start, load0 = time.time(), os.getloadavg()
     per, ratios, statuses = [], [], {}
     for seed in range(n_paths):
@@ -164,6 +195,32 @@ def main(argv=None) -> int:
             ("improved MSRS / TOPP-RA (benchmarks/msrs.py's ratio)", imp / tp),
             ("improved MSRS / jerk optimum", imp / opt),
             ("original MSRS / jerk optimum", orig / opt)]
+    # where MSRS loses: the optimum held to MSRS's speed caps (cruise), and the optimum of
+    # MSRS's model (limits from per-cell bounds) on the cells of each mode
+    from jaxdex import kernels
+
+    R = kernels.msrs.REFINE
+    model = {"cruise": [], "improved's cells": [], "original's cells": []}
+    for seed in range(n_model):
+        pl = cubic_spline(gen_path(seed))
+        imp_s = msrs.plan(pl, V6, A6, J6)
+        b = pl.breaks
+        rb = np.concatenate([(b[:-1, None] + np.diff(b)[:, None] * np.arange(R) / R).ravel(),
+                             b[-1:]])
+        for key, kw in (("cruise", {"cruise": True}),
+                        ("improved's cells", {"cells": rb}),
+                        ("original's cells", {"cells": b})):
+            o, st = jerk_optimum(imp_s, V6, A6, J6, **kw)
+            statuses[st] = statuses.get(st, 0) + 1
+            model[key].append(o.duration / per[seed][1])
+        print(f"path {seed}: model optima / TOPP-RA "
+              + ", ".join(f"{k} {v[-1]:.4f}" for k, v in model.items()), flush=True)
+    rows += [("jerk optimum held to the cruise speed (MSRS's caps) / TOPP-RA",
+              np.array(model["cruise"])),
+             (f"optimum on MSRS's model, cells split in {R} (improved's) / TOPP-RA",
+              np.array(model["improved's cells"])),
+             ("optimum on MSRS's model, the path's cells (original's) / TOPP-RA",
+              np.array(model["original's cells"]))]
     # checks of the reference
     free = []
     for seed in range(n_check):
