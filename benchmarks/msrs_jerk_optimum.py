@@ -19,9 +19,11 @@ path acceleration at both ends (as MSRS). Start: the improved MSRS plan (feasibl
 Minimise the duration.
 
 Where MSRS loses, on the first 10 paths: the same optimum held to the cruise speed (MSRS's
-speed caps), and the optimum of MSRS's model of the limits (per-cell bounds of |q'|,
-|q''|, |q'''|, fully coupled, no signs) with the path's cells (original MSRS's) and with
-them split as improved MSRS splits them; each cell is a phase of at least 4 pieces.
+speed caps); with the limits taken without signs (|q'| |j| + 3 |q''| v |a| + |q'''| v^3
+<= jmax, and so on: no cancellation between the terms); and the optimum of MSRS's model
+of the limits (the same with per-cell bounds of |q'|, |q''|, |q'''|) with the path's
+cells (original MSRS's) and with them split as improved MSRS splits them; each cell is a
+phase of at least 4 pieces.
 MSRS's own limits use the signs of q' and q'' on a cell where they help and split the
 jerk budget by a fixed share (cjc), so this model is near theirs, not equal to it.
 
@@ -56,14 +58,15 @@ MARGIN = 5e-4  # the transcription's limits are (1 - MARGIN) x the limits: betwe
 
 
 def jerk_optimum(traj, vmax, amax, jmax, pieces: int = 200, cruise: bool = False,
-                 cells: np.ndarray | None = None):
+                 absolute: bool = False, cells: np.ndarray | None = None):
     """Local minimum-time jerk-limited law on traj's path (a cubic spline), started from
     traj (a feasible MSRS plan on it). cruise: also held to the cruise speed (at which
     lambda'' = lambda''' = 0 would keep the limits: |q''| v^2 <= amax, |q'''| v^3 <= jmax),
-    as MSRS's speed caps are. cells (C+1,) (breaks, each knot one of them): the limits
-    taken on MSRS's model instead, per cell c the bounds m1, m2, m3 (d,) of |q'|, |q''|,
-    |q'''| (maxima of 65 samples) and m1 v <= vmax, m1 |a| + m2 v^2 <= amax,
-    m1 |j| + 3 m2 v |a| + m3 v^3 <= jmax. Returns (Trajectory of the optimum, status)."""
+    as MSRS's speed caps are. absolute: the limits without the signs, m1 v <= vmax,
+    m1 |a| + m2 v^2 <= amax, m1 |j| + 3 m2 v |a| + m3 v^3 <= jmax with m1, m2, m3 (d,)
+    = |q'|, |q''|, |q'''| at each point; cells (C+1,) (breaks, each knot one of them):
+    the same with m1, m2, m3 the bounds of a cell (maxima of 65 samples), MSRS's model.
+    Returns (Trajectory of the optimum, IPOPT status)."""
     import casadi as ca
     from scipy.interpolate import CubicSpline
 
@@ -101,16 +104,17 @@ def jerk_optimum(traj, vmax, amax, jmax, pieces: int = 200, cruise: bool = False
         vm, am = v0 + a0 * tau + j * tau**2 / 2, a0 + j * tau
         x = lm - ca.DM(x0)
         for k in range(d):
-            if cells is not None:
-                m1, m2, m3 = (ca.DM(b[:, k]) for b in mb)
+            c3, c2, c1 = (ca.DM(cp[i, :, k]) for i in range(3))
+            q1, q2, q3 = 3 * c3 * x**2 + 2 * c2 * x + c1, 6 * c3 * x + 2 * c2, 6 * c3
+            if cells is not None or absolute:  # no signs: m1 |j| + 3 m2 v |a| + ...
+                m1, m2, m3 = ([ca.DM(b[:, k]) for b in mb] if cells is not None else
+                              [ca.sqrt(q**2 + 1e-12) for q in (q1, q2, q3)])
                 add(m1 * vm, vmax[k])
                 for sa in (1, -1):
                     add(sa * m1 * am + m2 * vm**2, amax[k])
                     for sj in (1, -1):
                         add(sj * m1 * j + sa * 3 * m2 * vm * am + m3 * vm**3, jmax[k])
                 continue
-            c3, c2, c1 = (ca.DM(cp[i, :, k]) for i in range(3))
-            q1, q2, q3 = 3 * c3 * x**2 + 2 * c2 * x + c1, 6 * c3 * x + 2 * c2, 6 * c3
             add(q1 * vm, vmax[k])
             add(q1 * am + q2 * vm**2, amax[k])
             add(q1 * j + 3 * q2 * vm * am + q3 * vm**3, jmax[k])
@@ -200,14 +204,14 @@ def main(argv=None) -> int:
     from jaxdex import kernels
 
     R = kernels.msrs.REFINE
-    model = {"cruise": [], "improved's cells": [], "original's cells": []}
+    model = {"cruise": [], "no signs": [], "improved's cells": [], "original's cells": []}
     for seed in range(n_model):
         pl = cubic_spline(gen_path(seed))
         imp_s = msrs.plan(pl, V6, A6, J6)
         b = pl.breaks
         rb = np.concatenate([(b[:-1, None] + np.diff(b)[:, None] * np.arange(R) / R).ravel(),
                              b[-1:]])
-        for key, kw in (("cruise", {"cruise": True}),
+        for key, kw in (("cruise", {"cruise": True}), ("no signs", {"absolute": True}),
                         ("improved's cells", {"cells": rb}),
                         ("original's cells", {"cells": b})):
             o, st = jerk_optimum(imp_s, V6, A6, J6, **kw)
@@ -217,6 +221,8 @@ def main(argv=None) -> int:
               + ", ".join(f"{k} {v[-1]:.4f}" for k, v in model.items()), flush=True)
     rows += [("jerk optimum held to the cruise speed (MSRS's caps) / TOPP-RA",
               np.array(model["cruise"])),
+             ("jerk optimum, limits without signs (no cancellation) / TOPP-RA",
+              np.array(model["no signs"])),
              (f"optimum on MSRS's model, cells split in {R} (improved's) / TOPP-RA",
               np.array(model["improved's cells"])),
              ("optimum on MSRS's model, the path's cells (original's) / TOPP-RA",
