@@ -58,6 +58,16 @@ def batch_paths(n: int) -> list:
     return [cubic_spline(gen_path(5000 + s)) for s in range(n)]
 
 
+def batch_inputs(paths: list):
+    """Kernel inputs of paths padded as plan_batch pads them, (breaks, coefs, stops), and
+    the padded limits [vmax, amax, jmax] (B, d)."""
+    from jaxdex import msrs
+
+    d, n = msrs.joint_bucket(6), len(paths)
+    return (msrs.pad_paths(paths, msrs.bucket(max(p.pieces for p in paths)), d),
+            [msrs.pad_limits(np.broadcast_to(x, (n, 6)), d) for x in (V6, A6, J6)])
+
+
 def append_case() -> tuple[dict, np.ndarray]:
     """The append re-plan rows: a 10-point blended polyline (seed 77) and the point
     appended (at mid time)."""
@@ -169,7 +179,6 @@ def ab(rev: str, out: Path, reps: int = 40) -> int:
     import jax
     from jaxdex.kernels import msrs as K
 
-    from jaxdex import msrs
     from jaxdex.paths import cubic_spline
 
     names = subprocess.run(["git", "ls-tree", "--name-only", rev, "kernels/"], cwd=ROOT,
@@ -193,8 +202,7 @@ def ab(rev: str, out: Path, reps: int = 40) -> int:
              "| case | mode | rev wall ms | new wall ms | rev CPU ms | new CPU ms | "
              "rev duration | new duration |", "|---|---|---|---|---|---|---|---|"]
     _, one, lims = path20()
-    d = msrs.joint_bucket(6)
-    many = msrs.pad_paths(batch_paths(200), 32, d)
+    many, many_lims = batch_inputs(batch_paths(200))
     with jax.enable_x64(True):
         for case, (b, c, st), batch in (("20pt", one, False), ("batch200", many, True)):
             for mode, r_new in (("original", 0), ("improved", 0)):
@@ -203,9 +211,9 @@ def ab(rev: str, out: Path, reps: int = 40) -> int:
                     prm = mod.MSRSParams(*(np.asarray(x) for x in mod.default_params()))
                     f = partial(mod.plan_law, mode=mode, rounds=r)
                     if batch:
-                        lb = [np.broadcast_to(x, (200, d)) for x in lims]
-                        g = jax.jit(lambda b, c, s, f=f, lb=lb, prm=prm: jax.vmap(
-                            lambda b, c, s, v, a, j: f(b, c, s, v, a, j, prm))(b, c, s, *lb))
+                        g = jax.jit(lambda b, c, s, f=f, prm=prm: jax.vmap(
+                            lambda b, c, s, v, a, j: f(b, c, s, v, a, j, prm))(
+                                b, c, s, *many_lims))
                     else:
                         g = jax.jit(lambda b, c, s, f=f, prm=prm: f(b, c, s, *lims, prm))
                     jax.block_until_ready(g(b, c, st))
@@ -226,8 +234,7 @@ def ab(rev: str, out: Path, reps: int = 40) -> int:
                 print(lines[-1], flush=True)
         # improved vs original on the benchmark's 50 paths (seeds 0-49), batched kernel
         gp = [cubic_spline(gen_path(s)) for s in range(50)]
-        g50 = msrs.pad_paths(gp, msrs.bucket(max(p.pieces for p in gp)), d)
-        lb = [np.broadcast_to(x, (50, d)) for x in lims]
+        g50, lb = batch_inputs(gp)
         gains, durs = [], []
         for mod in (old, K):
             prm = mod.MSRSParams(*(np.asarray(x) for x in mod.default_params()))
@@ -377,10 +384,7 @@ def main(argv=None) -> int:
 
     # 7. batch of paths (8 points, 28 cells -> bucket 32)
     bpaths = batch_paths(n_batch)
-    db = msrs.joint_bucket(6)
-    cells = msrs.bucket(max(p.pieces for p in bpaths))
-    stack = msrs.pad_paths(bpaths, cells, db)
-    blims = [msrs.pad_limits(np.broadcast_to(x, (n_batch, 6)), db) for x in (V6, A6, J6)]
+    stack, blims = batch_inputs(bpaths)
     nb_reps = max(3, reps // 5)
     for m in msrs.MODES:
         # plan_batch's kernel call: the batch split over all ndev local devices; and on

@@ -42,7 +42,7 @@ sys.path.insert(0, sys.argv[1])
 import jax
 from jaxdex.jaxsetup import enable_compilation_cache
 enable_compilation_cache()  # its keys include XLA_FLAGS
-from msrs import V6, A6, J6, append_case, batch_paths, path20
+from msrs import V6, A6, J6, append_case, batch_inputs, batch_paths, path20
 from jaxdex import msrs
 reps = int(sys.argv[2])
 out = {}
@@ -63,9 +63,7 @@ for m in msrs.MODES:
     tr = msrs.plan(spec, V6, A6, J6, mode=m)
     tr.append(extra, 0.5 * tr.duration)
     out[f"append_{m}"] = med(lambda tr=tr, e=extra: tr.append(e, 0.5 * tr.duration), reps)
-d = msrs.joint_bucket(6)
-many = msrs.pad_paths(batch_paths(200), 32, d)
-lb = [msrs.pad_limits(np.broadcast_to(x, (200, 6)), d) for x in (V6, A6, J6)]
+many, lb = batch_inputs(batch_paths(200))
 with jax.enable_x64(True):
     a = (*many, *lb, msrs._params(None), np.zeros(200), "improved", 0, False, 1)
     law, _ = msrs.plan_batch_kernel(*a)
