@@ -178,7 +178,7 @@ def main(argv=None) -> int:
     n_paths, n_check = (5, 2) if args.quick else (args.paths, 10)
     n_model = min(n_paths, 2 if args.quick else 10)
     t_start, load0 = time.time(), os.getloadavg()
-    per, ratios, statuses = [], [], {}
+    per, imps, ratios, statuses = [], [], [], {}
     for seed in range(n_paths):
         pl = cubic_spline(gen_path(seed))
         tp, _ = toppra_time(pl.points, pl.point_lambda, V6, A6)
@@ -190,6 +190,7 @@ def main(argv=None) -> int:
         statuses[st] = statuses.get(st, 0) + 1
         ratios.append(limit_ratio(opt))
         per.append((seed, tp, opt.duration, imp.duration, orig.duration, ratios[-1], dt))
+        imps.append(imp)
         print(f"path {seed}: TOPP-RA {tp:.4f} optimum {opt.duration:.4f} improved "
               f"{imp.duration:.4f} original {orig.duration:.4f} limits {ratios[-1]:.5f} "
               f"{st} {dt:.1f} s", flush=True)
@@ -201,20 +202,20 @@ def main(argv=None) -> int:
             ("original MSRS / jerk optimum", orig / opt)]
     # where MSRS loses: the optimum held to MSRS's speed caps (cruise), and the optimum of
     # MSRS's model (limits from per-cell bounds) on the cells of each mode
+    import jax
+
     from jaxdex import kernels
 
     R = kernels.msrs.REFINE
     model = {"cruise": [], "no signs": [], "improved's cells": [], "original's cells": []}
     for seed in range(n_model):
-        pl = cubic_spline(gen_path(seed))
-        imp_s = msrs.plan(pl, V6, A6, J6)
-        b = pl.breaks
-        rb = np.concatenate([(b[:-1, None] + np.diff(b)[:, None] * np.arange(R) / R).ravel(),
-                             b[-1:]])
+        pl = imps[seed].path
+        with jax.enable_x64(True):  # improved's cells: kernels.msrs.refine's breaks
+            rb = np.asarray(kernels.msrs.refine(pl.breaks, pl.coefs, pl.stops)[0])
         for key, kw in (("cruise", {"cruise": True}), ("no signs", {"absolute": True}),
                         ("improved's cells", {"cells": rb}),
-                        ("original's cells", {"cells": b})):
-            o, st = jerk_optimum(imp_s, V6, A6, J6, **kw)
+                        ("original's cells", {"cells": pl.breaks})):
+            o, st = jerk_optimum(imps[seed], V6, A6, J6, **kw)
             statuses[st] = statuses.get(st, 0) + 1
             model[key].append(o.duration / per[seed][1])
         print(f"path {seed}: model optima / TOPP-RA "
@@ -236,8 +237,7 @@ def main(argv=None) -> int:
         free.append(o.duration / per[seed][1])
     fine = []
     for seed in range(min(n_check, 5)):
-        pl = cubic_spline(gen_path(seed))
-        o, _ = jerk_optimum(msrs.plan(pl, V6, A6, J6), V6, A6, J6, 2 * args.pieces)
+        o, _ = jerk_optimum(imps[seed], V6, A6, J6, 2 * args.pieces)
         fine.append(o.duration / per[seed][2] - 1)
     rng = np.random.default_rng(0)
     seg = []
