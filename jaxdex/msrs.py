@@ -34,7 +34,7 @@ late (no spline boundary left on the unchanged part of the path).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache, cached_property, partial
 from pathlib import Path
@@ -373,6 +373,36 @@ def _batch_via_export(devices: int, mode: str, rounds: int, verify: bool):
     return jax.jit(_sharded(one, devices))
 
 
+LIVE_KERNELS = 12  # compiled signatures kept alive per kernel family (``_Live``)
+
+
+class _Live:
+    """The signatures (shapes and static arguments) of one family of jitted kernels that
+    this process has compiled. When a new one would make more than ``LIVE_KERNELS``, the
+    family's executables are dropped first (``clear``; a dropped one is loaded again from
+    the persistent compilation cache when called again). XLA CPU maps three memory
+    regions per fused kernel (about 1450 for an improved plan, 420 for an original one)
+    and Linux allows a process 65530 (vm.max_map_count): unbounded, a process that planned
+    paths of some 40 sizes crashed (LLVM "Cannot allocate memory", then a segfault)."""
+
+    def __init__(self, *clear: Callable[[], None]):
+        self.clear, self.keys = clear, set()
+
+    def note(self, key: tuple) -> None:
+        if key in self.keys:
+            return
+        if len(self.keys) >= LIVE_KERNELS:
+            for f in self.clear:
+                f()
+            self.keys.clear()
+        self.keys.add(key)
+
+
+_live_single = _Live(_plan_jit.clear_cache, _plan_export.clear_cache)
+_live_batch = _Live(_plan_batch_jit.clear_cache, _plan_batch_export.clear_cache,
+                    _batch_via_export.cache_clear)
+
+
 def plan_batch_kernel(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode: str,
                       rounds: int = 0, verify: bool = False, devices: int | None = None):
     """``_plan_batch_jit`` on padded arrays (B, ...) (call inside ``jax.enable_x64``),
@@ -386,6 +416,8 @@ def plan_batch_kernel(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode: 
                 for x in (breaks, coefs, stops, vmax, amax, jmax, w0)]
     else:
         arrs = [breaks, coefs, stops, vmax, amax, jmax, w0]
+    _live_batch.note((export_cache.enabled(), n, *(np.shape(x) for x in arrs), mode, rounds,
+                      verify))
     if export_cache.enabled():  # a new process skips tracing and lowering the kernel
         out = _batch_via_export(n, mode, rounds, verify)(*arrs[:6], params, arrs[6])
     else:
@@ -408,6 +440,7 @@ def _call(p: PPath, vmax, amax, jmax, w0, mode, rounds, params, least: int = 32)
     cells = bucket(p.pieces, least)
     breaks, coefs, stops = pad_path(p, cells, d)
     lims = [pad_limits(x, d) for x in (vmax, amax, jmax)]
+    _live_single.note((export_cache.enabled(), cells, d, mode, rounds))
     with jax.enable_x64(True):
         kernel = _plan_export if export_cache.enabled() else _plan_jit
         flat = kernel(breaks, coefs, stops, *lims, _params(params), np.float64(w0),

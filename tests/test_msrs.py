@@ -374,6 +374,46 @@ def test_no_recompile_for_same_bucket():
     assert kernels() - before <= 1
 
 
+def test_live_kernels_are_bounded(monkeypatch):
+    # a process planning paths of many sizes keeps at most LIVE_KERNELS executables of a
+    # kernel family alive (XLA CPU maps memory regions per fused kernel; unbounded, ~40
+    # sizes of improved plans crashed a process at vm.max_map_count)
+    import gc
+
+    from jax.extend.backend import get_backend
+
+    def live():  # executables alive in this process
+        gc.collect()
+        return len(get_backend().live_executables())
+
+    monkeypatch.setattr(msrs, "LIVE_KERNELS", 2)
+    monkeypatch.setattr(msrs, "_live_single",
+                        msrs._Live(msrs._plan_jit.clear_cache, msrs._plan_export.clear_cache))
+    monkeypatch.setattr(msrs, "_live_batch", msrs._Live(
+        msrs._plan_batch_jit.clear_cache, msrs._plan_batch_export.clear_cache,
+        msrs._batch_via_export.cache_clear))
+    paths = [cubic_spline(random_spline(60 + i, n=n)) for i, n in enumerate((7, 12, 15))]
+    assert len({msrs.bucket(p.pieces) for p in paths}) == 3
+    msrs.plan_batch(paths[:1], V6, A6, J6, mode="original")  # the helpers' executables
+    for f in (*msrs._live_single.clear, *msrs._live_batch.clear):  # as a new process
+        f()
+    base = live()
+    first = [msrs.plan(p, V6, A6, J6, mode="original") for p in paths[:2]]
+    assert live() == base + 2
+    msrs.plan(paths[2], V6, A6, J6, mode="original")
+    assert live() == base + 1  # the first two were dropped before the third compiled
+    again = msrs.plan(paths[0], V6, A6, J6, mode="original")  # loaded again
+    assert live() == base + 2
+    assert again.duration == first[0].duration
+    assert np.array_equal(again.jerk, first[0].jerk)
+
+    base = live()
+    durations = [msrs.plan_batch(paths[:1] * b, V6, A6, J6, mode="original")[0]
+                 for b in (1, 3, 5)]  # three batch sizes: three signatures
+    assert live() <= base + 1  # before the third, the first two were dropped
+    assert all(np.all(d == first[0].duration) for d in durations)
+
+
 def test_kernel_follows_float32():
     import jax
     import jax.numpy as jnp
