@@ -15,7 +15,8 @@ the global flag is not touched. Padding (so that few shapes are compiled): paths
 padded with zero-length cells at the end to a multiple of 16 cells (at least 32; at least
 16 for the tail that a re-plan plans), and with zero joints (unit limits, no constraint)
 to an even number >= 6 of joints;
-``plan_batch`` pads a list of paths (same number of joints) to one size and vmaps the
+``plan_batch`` pads a list of paths (same number of joints) to one size and the list to
+a multiple of 8 paths (and of the devices) by repeating its last path, and vmaps the
 kernel over them, split over the local devices (``plan_batch_kernel``; on CPU one per
 core with ``jaxdex.jaxsetup.use_host_devices``, as the jaxdex command does). Cubic paths
 go to the kernel with 4 polynomial coefficients (``coef_count``). While JAX's persistent
@@ -34,6 +35,7 @@ late (no spline boundary left on the unchanged part of the path).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache, cached_property, partial
@@ -403,26 +405,30 @@ _live_batch = _Live(_plan_batch_jit.clear_cache, _plan_batch_export.clear_cache,
                     _batch_via_export.cache_clear)
 
 
+BATCH_STEP = 8  # plan_batch pads the batch to a multiple of this (and of the devices)
+
+
 def plan_batch_kernel(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode: str,
                       rounds: int = 0, verify: bool = False, devices: int | None = None):
     """``_plan_batch_jit`` on padded arrays (B, ...) (call inside ``jax.enable_x64``),
-    split over ``devices`` (default: every local device, at most B); the batch is padded
-    to a multiple of them by repeating its last path. Returns (TimeLaw, PlanInfo) (B,)."""
+    split over ``devices`` (default: every local device). The batch is padded by
+    repeating its last path to a multiple of lcm(``BATCH_STEP``, devices), so that
+    batches of 1..8 paths (on up to 8 devices) share one compiled kernel, those of 9..16
+    the next, and so on. Returns (TimeLaw, PlanInfo) (B,) (numpy arrays when padded)."""
     B = breaks.shape[0]
-    n = max(1, min(jax.local_device_count() if devices is None else devices, B))
-    if n > 1 and B % n:
-        fill = n - B % n
-        arrs = [np.concatenate([x, np.repeat(np.asarray(x)[-1:], fill, axis=0)])
-                for x in (breaks, coefs, stops, vmax, amax, jmax, w0)]
-    else:
-        arrs = [breaks, coefs, stops, vmax, amax, jmax, w0]
+    n = max(1, jax.local_device_count() if devices is None else devices)
+    fill = -B % math.lcm(BATCH_STEP, n)
+    arrs = [breaks, coefs, stops, vmax, amax, jmax, w0]
+    if fill:
+        arrs = [np.concatenate([x, np.repeat(np.asarray(x)[-1:], fill, axis=0)]) for x in arrs]
     _live_batch.note((export_cache.enabled(), n, *(np.shape(x) for x in arrs), mode, rounds,
                       verify))
     if export_cache.enabled():  # a new process skips tracing and lowering the kernel
         out = _batch_via_export(n, mode, rounds, verify)(*arrs[:6], params, arrs[6])
     else:
         out = _plan_batch_jit(*arrs[:6], params, arrs[6], mode, rounds, verify, n)
-    return jax.tree.map(lambda x: x[:B], out) if B % n else out
+    # the padding cut off on the host: slicing device arrays compiles a program per B
+    return jax.tree.map(lambda x: np.asarray(x)[:B], out) if fill else out
 
 
 @cache

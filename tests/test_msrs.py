@@ -409,9 +409,13 @@ def test_live_kernels_are_bounded(monkeypatch):
 
     base = live()
     durations = [msrs.plan_batch(paths[:1] * b, V6, A6, J6, mode="original")[0]
-                 for b in (1, 3, 5)]  # three batch sizes: three signatures
+                 for b in (1, 9, 17)]  # padded to 8, 16, 24 paths: three signatures
     assert live() <= base + 1  # before the third, the first two were dropped
     assert all(np.all(d == first[0].duration) for d in durations)
+    before = live()
+    for b in range(17, 25):  # batches of 17..24 paths share one kernel
+        msrs.plan_batch(paths[:1] * b, V6, A6, J6, mode="original")
+    assert live() == before
 
 
 def test_kernel_follows_float32():
