@@ -82,6 +82,7 @@ import math
 import os
 import time
 import tomllib
+from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -787,19 +788,31 @@ def _programs(static: tuple, n: int, k: int, S: int):
 
 
 COMPILED: list[str] = []  # names of the programs compiled in this process (compile count)
+LIVE_PROGRAMS = 32  # compiled programs kept alive in a process (least recently used go)
+_LIVE: OrderedDict = OrderedDict()  # (id(cache), sig) -> cache, least recently used first
 
 
 def _compiled(cache: dict, name: str, fn: Callable, args: tuple) -> tuple[Callable, float]:
+    """The compiled program of fn for args, from cache or compiled now (seconds). At most
+    ``LIVE_PROGRAMS`` stay alive: XLA CPU maps three memory regions per fused kernel
+    (~400 a program here) and Linux allows a process 65530, so a sweep of many scenes
+    and groups would crash; a program dropped is compiled again (persistent cache) when
+    needed."""
     import jax
 
     leaves, tree = jax.tree_util.tree_flatten(args)
     sig = (name, tree, tuple(jax.typeof(x) for x in leaves),
            tuple(str(getattr(x, "sharding", None)) for x in leaves))
     if sig in cache:
+        _LIVE.move_to_end((id(cache), sig))
         return cache[sig], 0.0
     t = time.perf_counter()
     c = fn.lower(*args).compile()
     cache[sig] = c
+    _LIVE[(id(cache), sig)] = cache
+    while len(_LIVE) > LIVE_PROGRAMS:
+        (_, old), owner = _LIVE.popitem(last=False)
+        owner.pop(old, None)
     COMPILED.append(name)
     return c, time.perf_counter() - t
 

@@ -280,6 +280,23 @@ def test_schedule_kinds_share_one_program_and_equal_the_engine(tmp_path):
     assert len({round(float(v), 9) for v in last.values()}) == 3
 
 
+def test_live_programs_are_bounded(tmp_path, monkeypatch):
+    """With at most one compiled program alive, the sweep compiles again what it dropped
+    and gives the same rows."""
+    s = sw.load_sweep(_toy(tmp_path, MIXED))
+    ref = sw.run_sweep(s, tmp_path / "ref", progress=False)
+    monkeypatch.setattr(sw, "LIVE_PROGRAMS", 1)
+    monkeypatch.setattr(sw, "_PROGRAMS", {})  # as a new process
+    monkeypatch.setattr(sw, "_LIVE", sw.OrderedDict())
+    n0 = len(sw.COMPILED)
+    t = sw.run_sweep(s, tmp_path / "out", progress=False)
+    assert len(sw.COMPILED) - n0 > 3  # dropped programs were compiled again
+    alive = [c for v in sw._PROGRAMS.values() for c in v if isinstance(c, dict)]
+    assert sum(len(c) for c in alive) <= 1 and len(sw._LIVE) <= 1
+    for col in ("config_id", "seed", "best_energy", "evaluations", "acceptance"):
+        assert list(t[col]) == list(ref[col]), col
+
+
 def test_auto_dtype_is_float64_for_2d_scenes_only():
     s = _parse('dtype = "auto"\nscenes = ["planar_disk_2f", {toy = "pattern"}]\n'
                '[base]\nn_steps = 10')
