@@ -507,26 +507,42 @@ def plan(path: PathSpec | PPath | Mapping, vmax: Any, amax: Any, jmax: Any, *,
     return _trajectory(p, lim["vmax"], lim["amax"], lim["jmax"], mode, law, info, rounds)
 
 
-def plan_batch(paths: Sequence[PPath], vmax: Any, amax: Any, jmax: Any, *,
+def _batch_limits(key: str, value: Any, B: int, d: int) -> np.ndarray:
+    """Limits (B, d) from a scalar, (d,) or (B, d), each row checked as plan() checks."""
+    if np.ndim(value) == 2:
+        if np.shape(value) != (B, d):
+            raise user_error("msrs", key, np.shape(value),
+                             f"a shape of (), ({d},) or ({B}, {d}) (one row per path)")
+        return np.stack([validate_limits("msrs", d, **{key: row})[key] for row in value])
+    return np.broadcast_to(validate_limits("msrs", d, **{key: value})[key], (B, d))
+
+
+def plan_batch(paths: Sequence[PPath | PathSpec | Mapping], vmax: Any, amax: Any, jmax: Any, *,
                mode: str = "improved", rounds: int = 0,
                params: K.MSRSParams | None = None, verify: bool = False
                ) -> tuple[np.ndarray, K.TimeLaw, K.PlanInfo]:
     """Batched MSRS over B paths with the same number of joints.
 
-    Paths are padded to one cell count; vmax/amax/jmax are (d,) or (B, d). Returns
+    paths: PPath, PathSpec or path mappings (as ``plan``), padded to one cell count;
+    vmax/amax/jmax are (d,) or (B, d) (a scalar: every joint). Returns
     durations (B,), the batched TimeLaw and PlanInfo (numpy; ``info.time_original`` holds
     the original-MSRS durations of the same paths). The limits rest on rigorous cell
     bounds; ``verify=True`` also samples every law (``info.max_ratio``), a check only.
     """
     _check_options(mode, rounds)
+    one = isinstance(paths, Mapping | PathSpec | PPath)
+    paths = [] if one else [as_path(p) for p in paths]
+    if not paths:
+        raise user_error("msrs", "paths", "one path" if one else [],
+                         "a non-empty list of paths")
     B = len(paths)
     d = paths[0].dof
     if any(p.dof != d for p in paths):
         raise user_error("msrs", "paths", [p.dof for p in paths], "the same number of joints")
     dj = joint_bucket(d)
     stack = pad_paths(paths, bucket(max(p.pieces for p in paths)), dj)
-    lims = [pad_limits(np.broadcast_to(np.asarray(x, np.float64), (B, d)), dj)
-            for x in (vmax, amax, jmax)]
+    lims = [pad_limits(_batch_limits(key, x, B, d), dj)
+            for key, x in (("vmax", vmax), ("amax", amax), ("jmax", jmax))]
     with jax.enable_x64(True):
         law, info = plan_batch_kernel(*stack, *lims, _params(params), np.zeros(B), mode,
                                       rounds, verify)

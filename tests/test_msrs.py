@@ -338,6 +338,24 @@ def test_bad_mode_and_rounds_are_one_line_user_errors():
             assert "\n" not in str(e.value)
 
 
+def test_bad_batch_input_is_a_one_line_user_error():
+    """plan_batch checks its paths and limits as plan does (before: an empty list raised
+    IndexError, wrong shapes numpy's ValueError, and NaN or zero limits gave results)."""
+    spec = {"kind": "spline", "points": random_spline(1, n=4, d=3)}
+    p = msrs.as_path(spec)
+    cases = [(([], V3, A3, J3), "paths"), ((spec, V3, A3, J3), "paths"),
+             (([p, 3], V3, A3, J3), "path"), (([p], np.ones(4), A3, J3), "vmax"),
+             (([p, p], V3, np.ones((3, 3)), J3), "amax"),
+             (([p], V3, A3, np.array([1.0, np.nan, 1.0])), "jmax"),
+             (([p, p], np.array([[1.0, 1.0, 1.0], [1.0, 0.0, 1.0]]), A3, J3), "vmax")]
+    for args, key in cases:
+        with pytest.raises(UserError, match=f"^msrs: {key} = ") as e:
+            msrs.plan_batch(*args, mode="original")
+        assert "\n" not in str(e.value)
+    t, _, _ = msrs.plan_batch([spec, p], 1.0, A3, np.stack([J3, J3]), mode="original")
+    assert t[0] == t[1] == msrs.plan(p, 1.0, A3, J3, mode="original").duration
+
+
 # a short 3-joint spline on which one greedy merge round pays (found by a random search)
 ROUNDS_POINTS = np.array([[-0.0016, 0.0442, -0.0292], [-0.0072, 0.0497, -0.026],
                           [-0.0685, 0.0535, 0.042], [-0.1458, 0.0965, 0.0479],
