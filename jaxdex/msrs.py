@@ -189,18 +189,29 @@ class Trajectory:
 
     def append(self, new_points: Any, t_s: float) -> Trajectory:
         """Append corner points (m, d) to the path at time t_s."""
-        pts = np.concatenate([self.path.points, np.atleast_2d(new_points)], axis=0)
-        return replan(self, pts, t_s)
+        extra = self._points("new_points", new_points, "points")
+        return replan(self, np.concatenate([self.path.points, extra], axis=0), t_s)
 
     def modify(self, last_points: Any, t_s: float) -> Trajectory:
         """Replace the last m corner points by last_points (m, d) at time t_s."""
-        lp = np.atleast_2d(np.asarray(last_points, dtype=np.float64))
         pts = self.path.points.copy()
-        if lp.shape[0] >= pts.shape[0] or lp.shape[1] != pts.shape[1]:
+        lp = self._points("last_points", last_points, f"fewer than {pts.shape[0]} points")
+        if lp.shape[0] >= pts.shape[0]:
             raise user_error("replan", "last_points", lp.tolist(),
                              f"fewer than {pts.shape[0]} points with {pts.shape[1]} joints")
         pts[-lp.shape[0]:] = lp
         return replan(self, pts, t_s)
+
+    def _points(self, key: str, value: Any, what: str) -> np.ndarray:
+        """Corner points (m, d) of this path's joint count from value (one point or m)."""
+        d = self.path.dof
+        try:
+            a = np.atleast_2d(np.asarray(value, dtype=np.float64))
+        except (TypeError, ValueError):
+            a = None
+        if a is None or a.ndim != 2 or a.shape[1] != d or a.shape[0] < 1:
+            raise user_error("replan", key, value, f"{what} with {d} joints each")
+        return a
 
     def summary(self) -> dict:
         """JSON-ready summary."""

@@ -274,7 +274,9 @@ def _array(where: str, key: str, value: Any, ndim: int) -> np.ndarray:
     if a.ndim != ndim:
         raise user_error(where, key, value, f"a {ndim}-D array of numbers")
     if not np.all(np.isfinite(a)):
-        raise user_error(where, key, value, "finite numbers")
+        i = np.argwhere(~np.isfinite(a))[0]
+        raise user_error(where, key + "".join(f"[{int(j)}]" for j in i), float(a[tuple(i)]),
+                         "finite numbers")
     return a
 
 

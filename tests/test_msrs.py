@@ -520,6 +520,22 @@ def test_append_and_modify_are_continuous(blend):
         old.modify([[2.2, 1.6], [3.0, 2.0]], old.duration * 0.999)
 
 
+def test_bad_append_and_modify_are_one_line_user_errors():
+    """Before: a point of the wrong joint count raised numpy's ValueError from
+    concatenate, and a non-finite one printed the whole array over several lines."""
+    p = np.array([[0.0, 0.0], [1.0, 0.2], [1.5, 1.0], [2.5, 1.2]])
+    old = msrs.plan({"kind": "polyline", "points": p}, 1.0, 2.0, 10.0, mode="original")
+    t_s = 0.2 * old.duration
+    for call, key in ((lambda: old.append([[1.0, 2.0, 3.0]], t_s), "new_points"),
+                      (lambda: old.append("abc", t_s), "new_points"),
+                      (lambda: old.append([[np.nan, 1.0]], t_s), r"points\[4\]\[0\]"),
+                      (lambda: old.modify([[1.0]], t_s), "last_points"),
+                      (lambda: old.modify([[1.0, np.inf]], t_s), r"points\[3\]\[1\]")):
+        with pytest.raises(UserError, match=f"^replan: {key} = ") as e:
+            call()
+        assert "\n" not in str(e.value)
+
+
 def test_appended_splines_follow_the_law_and_append_again():
     """The spline table of an appended trajectory (old splines before the switch, the
     re-planned ones shifted by it) tiles [0, duration] and matches its time law; a second

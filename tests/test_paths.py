@@ -102,3 +102,11 @@ def test_example_configs_load():
     for f in files:
         spec = load_path(f)
         assert spec.build().length > 0
+
+
+def test_user_errors_are_one_line_for_array_values():
+    from jaxdex.errors import user_error
+
+    msg = str(user_error("msrs", "points", np.arange(90.0).reshape(30, 3), "something"))
+    assert "\n" not in msg and "..." in msg and len(msg) < 300
+    assert str(user_error("", "k", np.array([1.0, 2.0]), "x")) == "k = array([1., 2.]): expected x"
