@@ -189,27 +189,27 @@ class Trajectory:
 
     def append(self, new_points: Any, t_s: float) -> Trajectory:
         """Append corner points (m, d) to the path at time t_s."""
-        extra = self._points("new_points", new_points, "points")
+        extra = self._points("new_points", new_points)
         return replan(self, np.concatenate([self.path.points, extra], axis=0), t_s)
 
     def modify(self, last_points: Any, t_s: float) -> Trajectory:
         """Replace the last m corner points by last_points (m, d) at time t_s."""
         pts = self.path.points.copy()
-        lp = self._points("last_points", last_points, f"fewer than {pts.shape[0]} points")
-        if lp.shape[0] >= pts.shape[0]:
-            raise user_error("replan", "last_points", lp.tolist(),
-                             f"fewer than {pts.shape[0]} points with {pts.shape[1]} joints")
+        lp = self._points("last_points", last_points, fewer=pts.shape[0])
         pts[-lp.shape[0]:] = lp
         return replan(self, pts, t_s)
 
-    def _points(self, key: str, value: Any, what: str) -> np.ndarray:
-        """Corner points (m, d) of this path's joint count from value (one point or m)."""
+    def _points(self, key: str, value: Any, fewer: int | None = None) -> np.ndarray:
+        """Corner points (m, d) of this path's joint count from value (one point or m),
+        m < fewer if given."""
         d = self.path.dof
         try:
             a = np.atleast_2d(np.asarray(value, dtype=np.float64))
         except (TypeError, ValueError):
             a = None
-        if a is None or a.ndim != 2 or a.shape[1] != d or a.shape[0] < 1:
+        if (a is None or a.ndim != 2 or a.shape[1] != d or a.shape[0] < 1
+                or (fewer is not None and a.shape[0] >= fewer)):
+            what = "points" if fewer is None else f"fewer than {fewer} points"
             raise user_error("replan", key, value, f"{what} with {d} joints each")
         return a
 
@@ -405,10 +405,14 @@ class _Live:
         if key in self.keys:
             return
         if len(self.keys) >= LIVE_KERNELS:
-            for f in self.clear:
-                f()
-            self.keys.clear()
+            self.drop()
         self.keys.add(key)
+
+    def drop(self) -> None:
+        """Drop the family's executables (as in a new process)."""
+        for f in self.clear:
+            f()
+        self.keys.clear()
 
 
 _live_single = _Live(_plan_jit.clear_cache, _plan_export.clear_cache)
@@ -432,9 +436,9 @@ def plan_batch_kernel(breaks, coefs, stops, vmax, amax, jmax, params, w0, mode: 
     arrs = [breaks, coefs, stops, vmax, amax, jmax, w0]
     if fill:
         arrs = [np.concatenate([x, np.repeat(np.asarray(x)[-1:], fill, axis=0)]) for x in arrs]
-    _live_batch.note((export_cache.enabled(), n, *(np.shape(x) for x in arrs), mode, rounds,
-                      verify))
-    if export_cache.enabled():  # a new process skips tracing and lowering the kernel
+    exported = export_cache.enabled()
+    _live_batch.note((exported, n, *(np.shape(x) for x in arrs), mode, rounds, verify))
+    if exported:  # a new process skips tracing and lowering the kernel
         out = _batch_via_export(n, mode, rounds, verify)(*arrs[:6], params, arrs[6])
     else:
         out = _plan_batch_jit(*arrs[:6], params, arrs[6], mode, rounds, verify, n)
@@ -457,9 +461,10 @@ def _call(p: PPath, vmax, amax, jmax, w0, mode, rounds, params, least: int = 32)
     cells = bucket(p.pieces, least)
     breaks, coefs, stops = pad_path(p, cells, d)
     lims = [pad_limits(x, d) for x in (vmax, amax, jmax)]
-    _live_single.note((export_cache.enabled(), cells, d, mode, rounds))
+    exported = export_cache.enabled()
+    _live_single.note((exported, cells, d, mode, rounds))
     with jax.enable_x64(True):
-        kernel = _plan_export if export_cache.enabled() else _plan_jit
+        kernel = _plan_export if exported else _plan_jit
         flat = kernel(breaks, coefs, stops, *lims, _params(params), np.float64(w0),
                       mode=mode, rounds=rounds)
         return _unpack(np.asarray(flat), K.slots(cells))

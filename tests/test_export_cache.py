@@ -25,9 +25,8 @@ def exports(tmp_path, monkeypatch):
 
 def clear():
     """The in-memory traces of the exported kernels (as in a new process)."""
-    msrs._plan_export.clear_cache()
-    msrs._plan_batch_export.clear_cache()
-    msrs._batch_via_export.cache_clear()
+    msrs._live_single.drop()
+    msrs._live_batch.drop()
 
 
 def plan():

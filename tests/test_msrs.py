@@ -405,16 +405,11 @@ def test_live_kernels_are_bounded(monkeypatch):
         return len(get_backend().live_executables())
 
     monkeypatch.setattr(msrs, "LIVE_KERNELS", 2)
-    monkeypatch.setattr(msrs, "_live_single",
-                        msrs._Live(msrs._plan_jit.clear_cache, msrs._plan_export.clear_cache))
-    monkeypatch.setattr(msrs, "_live_batch", msrs._Live(
-        msrs._plan_batch_jit.clear_cache, msrs._plan_batch_export.clear_cache,
-        msrs._batch_via_export.cache_clear))
     paths = [cubic_spline(random_spline(60 + i, n=n)) for i, n in enumerate((7, 12, 15))]
     assert len({msrs.bucket(p.pieces) for p in paths}) == 3
     msrs.plan_batch(paths[:1], V6, A6, J6, mode="original")  # the helpers' executables
-    for f in (*msrs._live_single.clear, *msrs._live_batch.clear):  # as a new process
-        f()
+    msrs._live_single.drop()  # as a new process
+    msrs._live_batch.drop()
     base = live()
     first = [msrs.plan(p, V6, A6, J6, mode="original") for p in paths[:2]]
     assert live() == base + 2
